@@ -1,0 +1,213 @@
+"""The rllab point robot of Deep Skill Chaining, in a maze, as a batched MJX environment.
+
+The robot is a body with slide-x, slide-y and a heading hinge, carrying a sphere of radius
+0.5 and a direction marker. Action a in [-1, 1]^2: a[0] commands the forward speed along the
+heading, a[1] the turn rate (DSC semantics: at full command the robot moves about 1 unit and
+turns 1 radian per env step). The commands drive velocity actuators, so MJX integrates the
+motion and the walls stop the robot by contact.
+
+Physics choices (see docs/ENVIRONMENTS.md): timestep 0.01 s, Euler, 10 substeps per env
+step (0.1 s of simulated time), mass 1, velocity gains kv = 25 (x, y) and 2.5 (heading, with
+inertia 0.1), so the velocity follows its command with a 0.04 s time constant; top speed
+10 units/s = 1 unit per env step, top turn rate 10 rad/s = 1 rad per env step. The robot
+moves at most 0.1 units per substep, a fifth of the thinnest wall (0.5), so it cannot
+tunnel; a full-speed hit penetrates the soft contact by at most about 0.1 (with 0.02 s and
+5 substeps it was 0.2). Contacts are frictionless (condim 1): the robot slides along walls.
+Only robot-wall pairs collide.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs_mjx.layout import COLORS, MapSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Point-robot physics settings; the defaults are documented in the module docstring."""
+
+    timestep: float = 0.01
+    frame_skip: int = 10
+    max_speed: float = 10.0      # units/s at a[0] = 1  (1 unit per env step)
+    max_turn_rate: float = 10.0  # rad/s at a[1] = 1   (1 rad per env step)
+    kv_linear: float = 25.0
+    kv_angular: float = 2.5
+    mass: float = 1.0
+    inertia: float = 0.1
+    robot_radius: float = 0.5
+    solver_iterations: int = 4
+    ls_iterations: int = 4
+
+
+@struct.dataclass
+class EnvState:
+    """One environment's state; every field gains a leading axis under vmap."""
+
+    data: mjx.Data
+    obs: jax.Array        # [observation_size]
+    reward: jax.Array     # reward of the last step
+    done: jax.Array       # terminated or truncated
+    terminated: jax.Array  # reached the final goal with its prerequisites
+    truncated: jax.Array   # hit the time limit
+    achieved: jax.Array   # [n_subgoals] bool, in env.subgoal_names order
+    steps: jax.Array      # env steps taken in this episode
+
+
+def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig()) -> str:
+    """MJCF of the maze: merged wall boxes, the robot, and non-colliding object markers."""
+    xmin, xmax, ymin, ymax = spec.extent
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    half = max(xmax - xmin, ymax - ymin) / 2 + 1
+    walls = "\n".join(
+        f'    <geom name="wall{i}" type="box" size="{hx:g} {hy:g} 0.5" pos="{x:g} {y:g} 0.5" '
+        f'contype="0" conaffinity="1" rgba="0.45 0.35 0.3 1"/>'
+        for i, (x, y, hx, hy) in enumerate(spec.walls))
+    markers = "\n".join(
+        f'    <site name="{o.name}" type="sphere" size="{spec.success_radius:g}" pos="{o.pos[0]:g} {o.pos[1]:g} 0.5" '
+        f'rgba="{" ".join(f"{c:g}" for c in COLORS[o.color])} 0.6"/>'
+        for o in spec.objects)
+    p = physics
+    return f"""<mujoco model="{spec.name}">
+  <option timestep="{p.timestep:g}" integrator="Euler" gravity="0 0 0"
+          iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}">
+    <flag eulerdamp="disable"/>
+  </option>
+  <default><geom contype="0" conaffinity="0" condim="1" friction="0 0 0"/></default>
+  <worldbody>
+    <light pos="{cx:g} {cy:g} 30" dir="0 0 -1" directional="true"/>
+    <geom name="floor" type="plane" size="{half:g} {half:g} 0.1" pos="{cx:g} {cy:g} 0" rgba="0.9 0.9 0.85 1"/>
+{walls}
+{markers}
+    <body name="robot" pos="0 0 0.5">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="heading" type="hinge" axis="0 0 1"/>
+      <inertial pos="0 0 0" mass="{p.mass:g}" diaginertia="{p.inertia:g} {p.inertia:g} {p.inertia:g}"/>
+      <geom name="robot" type="sphere" size="{p.robot_radius:g}" contype="1" conaffinity="0" rgba="0.2 0.5 0.9 1"/>
+      <geom name="arrow" type="box" size="0.25 0.06 0.06" pos="0.5 0 0" rgba="0.1 0.1 0.1 1"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <velocity name="vx" joint="x" kv="{p.kv_linear:g}" ctrlrange="{-p.max_speed:g} {p.max_speed:g}"/>
+    <velocity name="vy" joint="y" kv="{p.kv_linear:g}" ctrlrange="{-p.max_speed:g} {p.max_speed:g}"/>
+    <velocity name="turn" joint="heading" kv="{p.kv_angular:g}" ctrlrange="{-p.max_turn_rate:g} {p.max_turn_rate:g}"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def actuator_controls(qpos: jax.Array, action: jax.Array, physics: PhysicsConfig) -> jax.Array:
+    """Velocity commands (vx, vy, turn rate) for action a: speed along the current heading."""
+    a = jnp.clip(action, -1.0, 1.0)
+    speed = a[0] * physics.max_speed
+    return jnp.stack([speed * jnp.cos(qpos[2]), speed * jnp.sin(qpos[2]), a[1] * physics.max_turn_rate])
+
+
+class PointMazeEnv:
+    """A maze map with the point robot; `reset` and `step` are pure, jit- and vmap-able.
+
+    Observation: [x, y, cos(theta), sin(theta), xdot, ydot, thetadot] followed by one 0/1
+    flag per subgoal, in `subgoal_names` order. Reward -1 per step, 0 on the step that
+    achieves the final goal, which ends the episode; the episode is truncated at
+    `time_limit` steps. A subgoal is achieved when the robot's centre comes within
+    `success_radius` of its object while all the subgoals it requires are achieved.
+    """
+
+    action_size = 2
+
+    def __init__(self, spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(),
+                 time_limit: int | None = None):
+        self.spec = spec
+        self.physics = physics
+        self.time_limit = int(time_limit if time_limit is not None else spec.time_limit)
+        self.mj_model = mujoco.MjModel.from_xml_string(build_mjcf(spec, physics))
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mj_model)
+        self.subgoal_names = spec.subgoal_names
+        self.final_index = spec.final_index
+        self.subgoal_positions = np.array([o.pos for o in spec.objects], np.float32)
+        index = {n: i for i, n in enumerate(self.subgoal_names)}
+        req = np.zeros((len(spec.objects),) * 2, bool)
+        for i, o in enumerate(spec.objects):
+            req[i, [index[r] for r in o.requires]] = True
+        self.requires = req                      # requires[i, j]: subgoal i needs j first
+        self.starts = np.array(spec.starts, np.float32)
+        self.observation_size = 7 + len(self.subgoal_names)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_subgoals(self) -> int:
+        return len(self.subgoal_names)
+
+    def observe(self, data: mjx.Data, achieved: jax.Array) -> jax.Array:
+        q, v = data.qpos, data.qvel
+        return jnp.concatenate([q[:2], jnp.cos(q[2:3]), jnp.sin(q[2:3]), v, achieved.astype(jnp.float32)])
+
+    def update_achieved(self, xy: jax.Array, achieved: jax.Array) -> jax.Array:
+        """Subgoal flags after the robot is at `xy`: reached objects whose prerequisites hold."""
+        near = jnp.linalg.norm(xy[None, :] - self.subgoal_positions, axis=-1) <= self.spec.success_radius
+        ready = ~jnp.any(self.requires & ~achieved[None, :], axis=-1)
+        return achieved | (near & ready)
+
+    def achieved(self, state: EnvState) -> jax.Array:
+        """The subgoal predicates of a state: one bool per subgoal, in `subgoal_names` order."""
+        return state.achieved
+
+    def reset(self, key: jax.Array) -> EnvState:
+        """A start state drawn as in DSC: a start cell plus U(-noise, noise) on x, y, heading
+        and N(0, 0.1^2) velocities."""
+        k_start, k_pos, k_vel = jax.random.split(key, 3)
+        start = jnp.asarray(self.starts)[jax.random.randint(k_start, (), 0, len(self.starts))]
+        noise = self.spec.start_noise
+        qpos = jnp.concatenate([start, jnp.zeros(1)]) + jax.random.uniform(k_pos, (3,), minval=-noise, maxval=noise)
+        qvel = 0.1 * jax.random.normal(k_vel, (3,))
+        data = self._data0.replace(qpos=qpos, qvel=qvel)
+        achieved = self.update_achieved(qpos[:2], jnp.zeros(self.n_subgoals, bool))
+        zero = jnp.zeros((), jnp.float32)
+        false = jnp.zeros((), bool)
+        return EnvState(data=data, obs=self.observe(data, achieved), reward=zero, done=false,
+                        terminated=false, truncated=false, achieved=achieved,
+                        steps=jnp.zeros((), jnp.int32))
+
+    def physics_step(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
+        """Advance the physics by one env step (frame_skip substeps)."""
+        def substep(d, _):
+            d = d.replace(ctrl=actuator_controls(d.qpos, action, self.physics))
+            return mjx.step(self.mjx_model, d), None
+        data, _ = jax.lax.scan(substep, data, None, length=self.physics.frame_skip)
+        return data
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One env step. Stepping a finished episode is allowed; callers reset on `done`."""
+        data = self.physics_step(state.data, action)
+        achieved = self.update_achieved(data.qpos[:2], state.achieved)
+        terminated = achieved[self.final_index]
+        steps = state.steps + 1
+        truncated = (steps >= self.time_limit) & ~terminated
+        reward = jnp.where(terminated, 0.0, -1.0).astype(jnp.float32)
+        return EnvState(data=data, obs=self.observe(data, achieved), reward=reward,
+                        done=terminated | truncated, terminated=terminated, truncated=truncated,
+                        achieved=achieved, steps=steps)
+
+    def xy(self, obs: jax.Array) -> jax.Array:
+        """Robot position from an observation (the classifiers' input)."""
+        return obs[..., :2]
+
+    def flags(self, obs: jax.Array) -> jax.Array:
+        """Subgoal flags from an observation."""
+        return obs[..., 7:] > 0.5
+
+    def __repr__(self) -> str:
+        return (f"PointMazeEnv({self.name!r}, subgoals={list(self.subgoal_names)}, "
+                f"walls={len(self.spec.walls)}, time_limit={self.time_limit})")
+

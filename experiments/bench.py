@@ -1,0 +1,133 @@
+"""Throughput benchmarks.
+
+    python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
+
+`env`: batched stepping of the maze environment (random actions, auto-reset) against bare
+MJX on the same model (the same substeps with constant controls, nothing else), side by
+side in one process. Reports env steps/s (one env step = `frame_skip` physics substeps),
+the ratio, and compile time. `--json FILE` writes the rows for tracking.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+
+def _device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
+
+
+def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
+    """(compile+first-run seconds, best steady-state seconds) of a jitted fn."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def env_programs(env, batch: int, steps: int):
+    """Jitted rollouts of `steps` env steps at `batch`: the full env and bare MJX."""
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def env_rollout(key):
+        state = reset(jax.random.split(key, batch))
+
+        def body(s, k):
+            k_act, k_reset = jax.random.split(k)
+            a = jax.random.uniform(k_act, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            s = step(s, a)
+            fresh = reset(jax.random.split(k_reset, batch))
+            s = jax.tree_util.tree_map(lambda f, o: jnp.where(
+                s.done.reshape((-1,) + (1,) * (o.ndim - 1)), f, o), fresh, s)
+            return s, s.reward
+        _, rewards = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return rewards.sum()
+
+    model = env.mjx_model
+    data0 = jax.vmap(lambda k: env.reset(k).data)(jax.random.split(jax.random.PRNGKey(0), batch))
+    ctrl = jnp.tile(jnp.array([5.0, 3.0, 1.0]), (batch, 1))
+
+    @jax.jit
+    def bare_rollout(data):
+        data = data.replace(ctrl=ctrl)
+
+        def body(d, _):
+            return jax.vmap(mjx.step, in_axes=(None, 0))(model, d), None
+        d, _ = jax.lax.scan(body, data, None, length=steps * env.physics.frame_skip)
+        return d.qpos.sum()
+
+    return env_rollout, bare_rollout, data0
+
+
+def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
+    import envs_mjx
+
+    env = envs_mjx.make(map_name)
+    rows = []
+    for batch in batches:
+        env_fn, bare_fn, data0 = env_programs(env, batch, steps)
+        env_compile, env_t = _time(env_fn, jax.random.PRNGKey(1))
+        bare_compile, bare_t = _time(bare_fn, data0)
+        row = dict(map=map_name, batch=batch, steps=steps, frame_skip=env.physics.frame_skip,
+                   walls=len(env.spec.walls), env_steps_per_s=batch * steps / env_t,
+                   bare_env_steps_per_s=batch * steps / bare_t, ratio_bare_over_env=env_t / bare_t,
+                   compile_s=env_compile, device=_device_name())
+        rows.append(row)
+        print(f"{map_name:>11} batch {batch:>7}: env {row['env_steps_per_s']:>12,.0f} steps/s | "
+              f"bare MJX {row['bare_env_steps_per_s']:>12,.0f} steps/s | bare/env time "
+              f"{row['ratio_bare_over_env']:.2f}x | compile {env_compile:.1f}s", flush=True)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="what", required=True)
+    p_env = sub.add_parser("env", help="batched environment stepping against bare MJX")
+    p_env.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
+    p_env.add_argument("--batch", default="256,1024", help="comma-separated batch sizes (default 256,1024)")
+    p_env.add_argument("--steps", type=int, default=100, help="env steps per timed rollout (default 100)")
+    p_env.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = parser.parse_args(argv)
+
+    try:
+        batches = [int(b) for b in args.batch.split(",") if b]
+        if not batches or min(batches) < 1 or args.steps < 1:
+            raise ValueError
+    except ValueError:
+        print("error: --batch takes positive integers separated by commas, --steps a positive integer",
+              file=sys.stderr)
+        return 2
+    print(f"device {_device_name()}, jax {jax.__version__}, {platform.processor() or platform.machine()}")
+    import envs_mjx
+    try:
+        envs_mjx.load_spec(args.map)
+    except envs_mjx.LayoutError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    rows = bench_env(args.map, batches, args.steps)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""DDPG learner (Lillicrap et al. 2016) as pure functions over a `DDPGState`.
+
+Follows the Deep Skill Chaining option-policy implementation: OU exploration noise scaled by
+a linearly decaying epsilon, critic L2 weight decay, one critic and one actor gradient step
+per update, then Polyak-averaged targets. All functions are jit-able and vmap-able over a
+leading axis of stacked states (one learner per option).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from ldsc_jax.learners.types import Transition
+from ldsc_jax.networks import Actor, Critic, mlp_layer_sizes
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG hyper-parameters (defaults: DDPG paper / Deep Skill Chaining)."""
+
+    hidden: Sequence[int] = (400, 300)  # actor and critic hidden widths
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    critic_weight_decay: float = 1e-2  # PyTorch-Adam-style L2: wd * params added to the gradient
+    tau: float = 0.01  # target <- tau * online + (1 - tau) * target
+    gamma: float = 0.99  # used by callers to build `Transition.discount`, never by `update`
+    batch_size: int = 64
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.2
+    ou_dt: float = 1e-2
+    eps_start: float = 1.0  # scale of the OU noise
+    eps_decay: float = 1e-5  # linear decrement per exploring `act` call
+    eps_min: float = 0.0
+
+
+@struct.dataclass
+class DDPGState:
+    actor_params: dict
+    critic_params: dict
+    target_actor_params: dict
+    target_critic_params: dict
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    ou_noise: jax.Array  # [action_size]
+    epsilon: jax.Array  # float32 scalar
+    n_updates: jax.Array  # int32 scalar
+
+
+def _actor(params) -> Actor:
+    *hidden, action_size = mlp_layer_sizes(params)
+    return Actor(action_size=action_size, hidden=tuple(hidden))
+
+
+def _critic(config: DDPGConfig) -> Critic:
+    return Critic(hidden=tuple(config.hidden))
+
+
+def _optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+    actor_tx = optax.adam(config.actor_lr)
+    critic_tx = optax.chain(
+        optax.add_decayed_weights(config.critic_weight_decay), optax.adam(config.critic_lr)
+    )
+    return actor_tx, critic_tx
+
+
+def _weighted_mean(weight: jax.Array, x: jax.Array) -> jax.Array:
+    return jnp.sum(weight * x) / jnp.maximum(jnp.sum(weight), 1.0)
+
+
+def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) -> DDPGState:
+    """Fresh learner; target networks start as copies of the online networks."""
+    actor_key, critic_key = jax.random.split(key)
+    obs = jnp.zeros((obs_size,))
+    actor_params = Actor(action_size=action_size, hidden=tuple(config.hidden)).init(actor_key, obs)
+    critic_params = _critic(config).init(critic_key, obs, jnp.zeros((action_size,)))
+    actor_tx, critic_tx = _optimizers(config)
+    return DDPGState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=actor_params,
+        target_critic_params=critic_params,
+        actor_opt_state=actor_tx.init(actor_params),
+        critic_opt_state=critic_tx.init(critic_params),
+        ou_noise=jnp.zeros((action_size,)),
+        epsilon=jnp.float32(config.eps_start),
+        n_updates=jnp.int32(0),
+    )
+
+
+def greedy_action(params, obs: jax.Array) -> jax.Array:
+    """Deterministic actor output mu(obs) in [-1, 1] (works for any leading batch shape)."""
+    return _actor(params).apply(params, obs)
+
+
+def ou_step(noise: jax.Array, key: jax.Array, config: DDPGConfig) -> jax.Array:
+    """One Ornstein-Uhlenbeck step: x + theta * (0 - x) * dt + sigma * sqrt(dt) * N(0, 1)."""
+    gaussian = jax.random.normal(key, noise.shape)
+    return (
+        noise
+        - config.ou_theta * noise * config.ou_dt
+        + config.ou_sigma * jnp.sqrt(config.ou_dt) * gaussian
+    )
+
+
+def act(
+    state: DDPGState, config: DDPGConfig, obs: jax.Array, key: jax.Array, explore: bool | jax.Array
+) -> tuple[jax.Array, DDPGState]:
+    """Action for a single obs [obs_size].
+
+    When exploring: clip(mu(obs) + epsilon * ou, -1, 1) with the OU process advanced one step,
+    then epsilon <- max(epsilon - eps_decay, eps_min). Otherwise mu(obs) and the state is
+    returned unchanged. `explore` may be a traced bool.
+    """
+    explore = jnp.asarray(explore, bool)
+    noise = jnp.where(explore, ou_step(state.ou_noise, key, config), state.ou_noise)
+    mu = greedy_action(state.actor_params, obs)
+    action = jnp.where(explore, jnp.clip(mu + state.epsilon * noise, -1.0, 1.0), mu)
+    decayed = jnp.maximum(state.epsilon - config.eps_decay, config.eps_min)
+    epsilon = jnp.where(explore, decayed, state.epsilon).astype(jnp.float32)
+    return action, state.replace(ou_noise=noise, epsilon=epsilon)
+
+
+def td_target(state: DDPGState, config: DDPGConfig, batch: Transition) -> jax.Array:
+    """y = r + discount * Q'(s', mu'(s')), with `batch.discount` = gamma^k * (1 - done) given."""
+    next_action = greedy_action(state.target_actor_params, batch.next_obs)
+    next_q = _critic(config).apply(state.target_critic_params, batch.next_obs, next_action)
+    return batch.reward + batch.discount * next_q
+
+
+def update(
+    state: DDPGState, config: DDPGConfig, batch: Transition, weight: jax.Array | None = None
+) -> tuple[DDPGState, dict]:
+    """One critic step, one actor step (against the updated critic), then soft target updates.
+
+    `batch` leaves have a leading [B] axis. The learner never multiplies by gamma: discounting
+    and termination are fully contained in `batch.discount`. `weight` [B] (default ones)
+    weights each sample as sum(w * loss) / max(sum(w), 1); if sum(w) == 0 (e.g. an empty
+    replay buffer) the state is returned unchanged, so callers need no `lax.cond`.
+    """
+    if weight is None:
+        weight = jnp.ones_like(batch.reward)
+    critic = _critic(config)
+    actor = _actor(state.actor_params)
+    actor_tx, critic_tx = _optimizers(config)
+    y = jax.lax.stop_gradient(td_target(state, config, batch))
+
+    def critic_loss_fn(params):
+        q = critic.apply(params, batch.obs, batch.action)
+        return _weighted_mean(weight, (q - y) ** 2), q
+
+    (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    updates, critic_opt_state = critic_tx.update(grads, state.critic_opt_state, state.critic_params)
+    critic_params = optax.apply_updates(state.critic_params, updates)
+
+    def actor_loss_fn(params):
+        q_pi = critic.apply(critic_params, batch.obs, actor.apply(params, batch.obs))
+        return -_weighted_mean(weight, q_pi)
+
+    actor_loss, grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
+    updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
+    actor_params = optax.apply_updates(state.actor_params, updates)
+
+    new_state = state.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=optax.incremental_update(
+            actor_params, state.target_actor_params, config.tau
+        ),
+        target_critic_params=optax.incremental_update(
+            critic_params, state.target_critic_params, config.tau
+        ),
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        n_updates=state.n_updates + 1,
+    )
+    has_data = jnp.sum(weight) > 0
+    new_state = jax.tree.map(lambda new, old: jnp.where(has_data, new, old), new_state, state)
+    metrics = {
+        "critic_loss": critic_loss,
+        "actor_loss": actor_loss,
+        "q_mean": _weighted_mean(weight, q),
+    }
+    return new_state, metrics

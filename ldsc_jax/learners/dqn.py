@@ -1,0 +1,150 @@
+"""Double DQN over options with action masks and SMDP targets (pure functions over `DQNState`).
+
+Masking convention: infeasible options get Q = -inf for every argmax (selection and the
+double-DQN bootstrap action). If no option is feasible, `masked_argmax` returns 0 and the
+bootstrap term of the target is 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from ldsc_jax.learners.types import SMDPTransition
+from ldsc_jax.networks import QNetwork, mlp_layer_sizes
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Hyper-parameters (network: LDSC paper Table II; schedule: Deep Skill Chaining)."""
+
+    hidden: Sequence[int] = (32, 32)
+    lr: float = 1e-4
+    tau: float = 0.01  # target <- tau * online + (1 - tau) * target, every update
+    batch_size: int = 64
+    huber_delta: float = 1.0
+    # Epsilon: linear eps_start -> eps_end over eps_linear_steps decisions, then multiplied by
+    # eps_mult per decision, floored at eps_end. Since the linear phase already ends at the
+    # floor, epsilon stays at eps_end afterwards (kept for fidelity to Deep Skill Chaining).
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_linear_steps: int = 50_000
+    eps_mult: float = 0.999
+
+
+@struct.dataclass
+class DQNState:
+    params: dict
+    target_params: dict
+    opt_state: optax.OptState
+    n_decisions: jax.Array  # int32, number of `select` calls so far
+    n_updates: jax.Array  # int32
+
+
+def _optimizer(config: DQNConfig) -> optax.GradientTransformation:
+    return optax.adam(config.lr)
+
+
+def init(key: jax.Array, config: DQNConfig, obs_size: int, n_actions: int) -> DQNState:
+    """Fresh learner; the target network starts as a copy of the online network."""
+    net = QNetwork(n_actions=n_actions, hidden=tuple(config.hidden))
+    params = net.init(key, jnp.zeros((obs_size,)))
+    return DQNState(
+        params=params,
+        target_params=params,
+        opt_state=_optimizer(config).init(params),
+        n_decisions=jnp.int32(0),
+        n_updates=jnp.int32(0),
+    )
+
+
+def q_values(params, obs: jax.Array) -> jax.Array:
+    """Q(obs, .) [..., n_actions]; the network shape is read from `params`."""
+    *hidden, n_actions = mlp_layer_sizes(params)
+    return QNetwork(n_actions=n_actions, hidden=tuple(hidden)).apply(params, obs)
+
+
+def masked_argmax(q: jax.Array, mask: jax.Array) -> jax.Array:
+    """argmax over the last axis restricted to mask == True; 0 when the mask is all False."""
+    return jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1).astype(jnp.int32)
+
+
+def epsilon(state: DQNState, config: DQNConfig) -> jax.Array:
+    """Exploration rate after `state.n_decisions` decisions."""
+    n = state.n_decisions.astype(jnp.float32)
+    frac = jnp.minimum(n / config.eps_linear_steps, 1.0)
+    linear = config.eps_start + frac * (config.eps_end - config.eps_start)
+    decayed = linear * config.eps_mult ** jnp.maximum(n - config.eps_linear_steps, 0.0)
+    return jnp.maximum(decayed, config.eps_end)
+
+
+def select(
+    state: DQNState, config: DQNConfig, obs: jax.Array, mask: jax.Array, key: jax.Array
+) -> tuple[jax.Array, DQNState]:
+    """Epsilon-greedy option for a single obs [obs_size] and mask [n_actions].
+
+    Exploration samples uniformly among feasible options only. Increments `n_decisions`.
+    """
+    explore_key, action_key = jax.random.split(key)
+    greedy = masked_argmax(q_values(state.params, obs), mask)
+    random = jax.random.categorical(action_key, jnp.where(mask, 0.0, -jnp.inf))
+    random = jnp.where(jnp.any(mask), random, 0).astype(jnp.int32)
+    explore = jax.random.uniform(explore_key) < epsilon(state, config)
+    action = jnp.where(explore, random, greedy)
+    return action, state.replace(n_decisions=state.n_decisions + 1)
+
+
+def td_target(params, target_params, batch: SMDPTransition) -> jax.Array:
+    """Double-DQN SMDP target y = r + discount * Q_target(s', argmax_{a' feasible} Q_online(s', a')).
+
+    `batch.reward` is the discounted option reward and `batch.discount` = gamma^tau * (1 - done);
+    the bootstrap term is 0 where `next_mask` has no feasible option.
+    """
+    next_action = masked_argmax(q_values(params, batch.next_obs), batch.next_mask)
+    next_q = jnp.take_along_axis(
+        q_values(target_params, batch.next_obs), next_action[..., None], axis=-1
+    )[..., 0]
+    bootstrap = jnp.where(jnp.any(batch.next_mask, axis=-1), next_q, 0.0)
+    return batch.reward + batch.discount * bootstrap
+
+
+def update(
+    state: DQNState, config: DQNConfig, batch: SMDPTransition, weight: jax.Array | None = None
+) -> tuple[DQNState, dict]:
+    """One Adam step on the Huber TD loss, then a soft target update.
+
+    `weight` [B] (default ones) weights each sample as sum(w * loss) / max(sum(w), 1); if
+    sum(w) == 0 the state is returned unchanged, so callers need no `lax.cond`.
+    """
+    if weight is None:
+        weight = jnp.ones_like(batch.reward)
+    y = jax.lax.stop_gradient(td_target(state.params, state.target_params, batch))
+
+    def loss_fn(params):
+        q = q_values(params, batch.obs)
+        q_taken = jnp.take_along_axis(q, batch.action[..., None], axis=-1)[..., 0]
+        loss = optax.losses.huber_loss(q_taken, y, delta=config.huber_delta)
+        return jnp.sum(weight * loss) / jnp.maximum(jnp.sum(weight), 1.0), q_taken
+
+    (loss, q_taken), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+    updates, opt_state = _optimizer(config).update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    new_state = state.replace(
+        params=params,
+        target_params=optax.incremental_update(params, state.target_params, config.tau),
+        opt_state=opt_state,
+        n_updates=state.n_updates + 1,
+    )
+    has_data = jnp.sum(weight) > 0
+    new_state = jax.tree.map(lambda new, old: jnp.where(has_data, new, old), new_state, state)
+    metrics = {
+        "loss": loss,
+        "q_mean": jnp.sum(weight * q_taken) / jnp.maximum(jnp.sum(weight), 1.0),
+        "target_mean": jnp.sum(weight * y) / jnp.maximum(jnp.sum(weight), 1.0),
+    }
+    return new_state, metrics

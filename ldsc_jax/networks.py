@@ -1,0 +1,83 @@
+"""Flax networks for the option learners (DDPG actor/critic, DQN Q-network)."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# DDPG paper (Lillicrap et al. 2016) / Deep Skill Chaining: final layer ~ U(-3e-3, 3e-3).
+DDPG_FINAL_INIT_SCALE = 3e-3
+
+
+def uniform_init(scale: float) -> nn.initializers.Initializer:
+    """Initializer drawing from U(-scale, scale)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -scale, scale)
+
+    return init
+
+
+class MLP(nn.Module):
+    """ReLU MLP; the final layer (kernel and bias) is U(-s, s) when `final_init_scale=s` is given."""
+
+    hidden: Sequence[int]
+    out: int
+    final_init_scale: float | None = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        if self.final_init_scale is None:
+            return nn.Dense(self.out)(x)
+        init = uniform_init(self.final_init_scale)
+        return nn.Dense(self.out, kernel_init=init, bias_init=init)(x)
+
+
+class Actor(nn.Module):
+    """Deterministic policy obs -> tanh(MLP(obs)) in [-1, 1]^action_size."""
+
+    action_size: int
+    hidden: Sequence[int] = (400, 300)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return jnp.tanh(MLP(self.hidden, self.action_size, DDPG_FINAL_INIT_SCALE)(obs))
+
+
+class Critic(nn.Module):
+    """Q(obs, action): obs -> hidden[0] ReLU, concat action -> hidden[1:] ReLU -> 1 (squeezed)."""
+
+    hidden: Sequence[int] = (400, 300)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        x = nn.relu(nn.Dense(self.hidden[0])(obs))
+        x = jnp.concatenate([x, action], axis=-1)
+        q = MLP(self.hidden[1:], 1, DDPG_FINAL_INIT_SCALE)(x)
+        return q[..., 0]
+
+
+class QNetwork(nn.Module):
+    """Q-values obs -> hidden ReLU -> [n_actions]."""
+
+    n_actions: int
+    hidden: Sequence[int] = (32, 32)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP(self.hidden, self.n_actions)(obs)
+
+
+def mlp_layer_sizes(params: Any) -> tuple[int, ...]:
+    """Output widths (hidden..., out) of the single MLP inside an Actor/QNetwork's params.
+
+    Lets `greedy_action(params, obs)` / `q_values(params, obs)` rebuild their module from the
+    parameters alone; shapes are static, so this is free under jit and vmap.
+    """
+    (mlp,) = params["params"].values()
+    return tuple(mlp[f"Dense_{i}"]["kernel"].shape[-1] for i in range(len(mlp)))
