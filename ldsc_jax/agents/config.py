@@ -1,0 +1,54 @@
+"""Configuration of the LDSC agent and its training loop (frozen dataclasses)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ldsc_jax.classifiers import ClassifierConfig
+from ldsc_jax.learners.ddpg import DDPGConfig
+from ldsc_jax.learners.dqn import DQNConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class LDSCConfig:
+    """LDSC: a subgoal DQN over the LLM's tree, an option DQN per subgoal, DDPG option policies.
+
+    Defaults follow the paper (Table II) and, where it is silent, Deep Skill Chaining's public
+    code (shared/reference/DSC_NOTES.md); docs/ALGORITHM.md lists every choice.
+    """
+
+    map: str = "point_maze"          # shipped map name or layout-file path
+    tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
+    time_limit: int | None = None    # episode length override (None: the map's own)
+    max_options: int = 4             # learned options per subgoal (goal option + chain), besides the global one
+    option_timeout: int = 100        # T0: steps before a learned option times out (DSC-ICLR)
+    global_option_steps: int = 1     # the global option acts for one step (Algorithm 1: T = 1)
+    gestation: int = 5               # subgoal hits before an option gets its classifier (3 in DSC; 5 per the LDSC figures)
+    positive_window: int = 20        # positions before each hit that become positive examples
+    initiation_period: int = 2       # executions after creation that refine the classifier (DSC-ICLR)
+    example_capacity: int = 256      # classifier examples kept per option (ring buffer)
+    start_memory: int = 8            # recent subgoal-selection positions per subgoal (chain stop rule)
+    chain_coverage: float = 0.5      # chaining stops once an option's initiation set holds this fraction of them
+    replay_capacity: int = 100_000   # env transitions per seed, shared by all option learners (relabelled)
+    smdp_capacity: int = 10_000      # SMDP transitions per seed for each DQN
+    gamma: float = 0.99
+    ddpg: DDPGConfig = DDPGConfig()
+    option_dqn: DQNConfig = DQNConfig()
+    subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=2_000)  # subgoal decisions are ~100x rarer
+    classifier: ClassifierConfig = ClassifierConfig()
+
+    def __post_init__(self):
+        for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
+                     "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"LDSCConfig.{name} must be a positive integer, got {value!r}")
+        if self.example_capacity < self.positive_window + 1:
+            raise ValueError(f"LDSCConfig.example_capacity ({self.example_capacity}) must exceed "
+                             f"positive_window ({self.positive_window})")
+        if not 0.0 < self.chain_coverage <= 1.0:
+            raise ValueError(f"LDSCConfig.chain_coverage must be in (0, 1], got {self.chain_coverage!r}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"LDSCConfig.gamma must be in (0, 1], got {self.gamma!r}")
+        if self.replay_capacity < self.ddpg.batch_size:
+            raise ValueError("LDSCConfig.replay_capacity must be at least the DDPG batch size")

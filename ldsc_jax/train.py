@@ -1,0 +1,120 @@
+"""Training: all seeds vmapped, one compiled `lax.scan` per chunk, structural work between chunks.
+
+    trainer = make_train(LDSCConfig(map="point_maze"), n_seeds=8)
+    state = trainer.init(jax.random.PRNGKey(0))
+    state, episodes = trainer.train_chunk(state)        # all seeds advance chunk_steps env steps
+    report = trainer.evaluate(state)                    # greedy, noise-free, per seed
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.ldsc import LDSC, LDSCState, StepInfo, load_env_tree
+
+
+@dataclasses.dataclass
+class EpisodeLog:
+    """Finished episodes of one chunk, one row per (seed, episode)."""
+
+    seed: np.ndarray
+    episode: np.ndarray
+    env_steps: np.ndarray      # the seed's total env steps when the episode ended
+    episode_return: np.ndarray
+    success: np.ndarray
+    episode_steps: np.ndarray
+    subgoals_reached: np.ndarray
+    options_in_use: np.ndarray
+    option_executions: np.ndarray
+
+    def rows(self) -> list[dict[str, Any]]:
+        fields = [f.name for f in dataclasses.fields(self)]
+        return [{f: getattr(self, f)[i].item() for f in fields} for i in range(len(self.seed))]
+
+
+class Trainer:
+    """The compiled programs of one (config, n_seeds): `init`, `train_chunk`, `evaluate`."""
+
+    def __init__(self, config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000):
+        self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
+        self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
+        self.tree = load_env_tree(self.env, config.tree)
+        self.agent = LDSC(config, self.env, self.tree)
+        self._init = jax.jit(jax.vmap(self.agent.init))
+        self._chunk = jax.jit(self._train_chunk, donate_argnums=0)
+        self._structural = jax.jit(jax.vmap(self.agent.structural_update), donate_argnums=0)
+        self._evaluate = jax.jit(self._evaluate_impl)
+
+    def init(self, key: jax.Array) -> LDSCState:
+        """Independent initial states of all seeds, keyed by `fold_in(key, seed)`."""
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.n_seeds))
+        return self._init(keys)
+
+    def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
+        step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))
+        return jax.lax.scan(lambda s, _: step(s), state, None, length=self.chunk_steps)
+
+    def train_chunk(self, state: LDSCState) -> tuple[LDSCState, EpisodeLog]:
+        """Advance every seed `chunk_steps` env steps, then do any pending structural work."""
+        start_steps = np.asarray(state.env_steps)
+        start_episodes = np.asarray(state.episodes)
+        state, info = self._chunk(state)
+        if bool(jnp.any(state.options.needs_fit)):
+            state = self._structural(state)
+        return state, self._episodes(info, start_steps, start_episodes)
+
+    def _episodes(self, info: StepInfo, start_steps, start_episodes) -> EpisodeLog:
+        info = jax.device_get(info)
+        t, s = np.nonzero(info.episode_done)            # [T, seeds] -> rows
+        order = np.lexsort((t, s))
+        t, s = t[order], s[order]
+        ep_index = np.zeros_like(s)
+        for seed in np.unique(s):
+            sel = s == seed
+            ep_index[sel] = start_episodes[seed] + np.arange(sel.sum())
+        pick = lambda x: np.asarray(x)[t, s]
+        return EpisodeLog(seed=s, episode=ep_index, env_steps=start_steps[s] + t + 1,
+                          episode_return=pick(info.episode_return), success=pick(info.success),
+                          episode_steps=pick(info.episode_steps), subgoals_reached=pick(info.subgoals_reached),
+                          options_in_use=pick(info.options_in_use), option_executions=pick(info.option_executions))
+
+    def _evaluate_impl(self, state: LDSCState, key: jax.Array):
+        agent, T = self.agent, self.env.time_limit
+
+        def one(s: LDSCState, k):
+            env_state = agent.env.reset(k)
+            s = s.replace(env=env_state, control=agent._fresh_control(env_state.obs), key=k)
+
+            def body(carry, _):
+                s, done, out = carry
+                s2, info = agent.step(s, learn=False, explore=False)
+                first = info.episode_done & ~done
+                out = jax.tree.map(lambda o, n: jnp.where(first, n, o), out, info)
+                return (s2, done | info.episode_done, out), (info.xy, info.option, info.subgoal)
+
+            out0 = jax.tree.map(jnp.zeros_like, agent.step(s, learn=False, explore=False)[1])
+            (_, _, out), path = jax.lax.scan(body, (s, jnp.bool_(False), out0), None, length=T)
+            return out, path
+
+        keys = jax.random.split(key, self.n_seeds)
+        return jax.vmap(one)(state, keys)
+
+    def evaluate(self, state: LDSCState, key: jax.Array | None = None) -> dict[str, np.ndarray]:
+        """One greedy, noise-free episode per seed: success, steps, return (and the path)."""
+        key = jax.random.PRNGKey(12345) if key is None else key
+        out, (xy, option, subgoal) = jax.device_get(self._evaluate(state, key))
+        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
+                    episode_return=out.episode_return, subgoals_reached=out.subgoals_reached,
+                    xy=xy, option=option, subgoal=subgoal)
+
+
+def make_train(config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000) -> Trainer:
+    """Build the trainer of a configuration (compiles lazily on first use)."""
+    return Trainer(config, n_seeds, chunk_steps)
