@@ -92,8 +92,7 @@ def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
 
 def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
     """The subgoal tree for `env`: `path`, or the shipped tree of the map."""
-    path = path or builtin_tree_path(env.name)
-    return load_tree(path, map_subgoals(env), expected_map=env.name if path is None else None)
+    return load_tree(path or builtin_tree_path(env.name), map_subgoals(env), expected_map=env.name)
 
 
 class LDSC:

@@ -1,0 +1,254 @@
+"""Train LDSC on one map with all seeds vmapped in one process; checkpoints and resumes.
+
+    python -m experiments.train --map point_maze --seeds 8 --episodes 500 --out runs/pm
+    python -m experiments.train --out runs/pm --resume          # continue an interrupted run
+
+Writes into --out: config.json, episodes.jsonl (one row per seed and episode),
+evals.jsonl (greedy evaluations), summary.json, and checkpoints/ (orbax).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+
+
+class BadInput(Exception):
+    """A user error: printed as one line, exit code 2, before anything is written."""
+
+
+def config_to_dict(config) -> dict[str, Any]:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(data: dict[str, Any]):
+    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.classifiers import ClassifierConfig
+    from ldsc_jax.learners.ddpg import DDPGConfig
+    from ldsc_jax.learners.dqn import DQNConfig
+
+    nested = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
+    kwargs = {}
+    for key, value in data.items():
+        if key in nested:
+            value = nested[key](**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        kwargs[key] = value
+    return LDSCConfig(**kwargs)
+
+
+def apply_overrides(config, overrides: Sequence[str]):
+    """`key=value` or `section.key=value` (e.g. `ddpg.actor_lr=3e-4`) applied to a frozen config."""
+    for item in overrides:
+        if "=" not in item:
+            raise BadInput(f"--set {item!r}: expected KEY=VALUE, e.g. --set gestation=3")
+        key, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        try:
+            config = _replace_path(config, key.split("."), tuple(value) if isinstance(value, list) else value, item)
+        except (TypeError, ValueError) as err:
+            raise BadInput(f"--set {item!r}: {err}") from None
+    return config
+
+
+def _replace_path(obj, parts: list[str], value, item: str):
+    names = {f.name for f in dataclasses.fields(obj)}
+    if parts[0] not in names:
+        raise BadInput(f"--set {item!r}: unknown field {parts[0]!r}; fields are {', '.join(sorted(names))}")
+    if len(parts) > 1:
+        child = getattr(obj, parts[0])
+        if not dataclasses.is_dataclass(child):
+            raise BadInput(f"--set {item!r}: {parts[0]!r} is not a config section")
+        value = _replace_path(child, parts[1:], value, item)
+    return dataclasses.replace(obj, **{parts[0]: value})
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """What one training run does besides the agent's config."""
+
+    seeds: int = 4
+    episodes: int = 50            # stop once every seed has finished this many episodes
+    max_steps: int = 2_000_000    # ... or after this many env steps per seed
+    chunk_steps: int = 1000
+    eval_every: int = 10          # chunks between greedy evaluations
+    eval_episodes: int = 5        # greedy episodes per seed in each evaluation
+    checkpoint_every: int = 5     # chunks between checkpoints
+    base_seed: int = 0
+
+
+def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+        stop_after_chunks: int | None = None) -> dict[str, Any]:
+    """Train (or resume) one run into `out`; returns the summary. `stop_after_chunks`
+    simulates an interruption (for tests)."""
+    import jax
+    from ldsc_jax.checkpoint import Checkpoints
+    from ldsc_jax.train import make_train
+
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = make_train(config, spec.seeds, spec.chunk_steps)
+    ckpt = Checkpoints(out / "checkpoints")
+    state = trainer.init(jax.random.PRNGKey(spec.base_seed))
+    chunk, wall = 0, 0.0
+    if resume and ckpt.latest_step() is not None:
+        state, meta = ckpt.restore(state)
+        chunk, wall = meta["chunk"], meta["wall_s"]
+        _truncate_jsonl(out / "episodes.jsonl", chunk)
+        _truncate_jsonl(out / "evals.jsonl", chunk)
+    else:
+        (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
+                                                     "run": dataclasses.asdict(spec)}, indent=2))
+    bar = _progress(progress, spec.episodes, trainer.env.name)
+    eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
+    done_chunks = 0
+    while True:
+        episodes = np.asarray(state.episodes)
+        steps = int(np.asarray(state.env_steps)[0])
+        if episodes.min() >= spec.episodes or steps >= spec.max_steps:
+            break
+        if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
+            ckpt.close()
+            return {"interrupted": True, "chunk": chunk}
+        t0 = time.perf_counter()
+        state, log = trainer.train_chunk(state)
+        jax.block_until_ready(state.env_steps)
+        dt = time.perf_counter() - t0
+        wall += dt
+        chunk += 1
+        done_chunks += 1
+        rows = log.rows()
+        for r in rows:
+            r["chunk"] = chunk
+        _append_jsonl(out / "episodes.jsonl", rows)
+        if chunk % spec.eval_every == 0:
+            ev = evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes)
+            _append_jsonl(out / "evals.jsonl", [dict(chunk=chunk, env_steps=steps + spec.chunk_steps,
+                                                     episodes=np.asarray(state.episodes).tolist(), **ev)])
+        if chunk % spec.checkpoint_every == 0:
+            ckpt.save(chunk, state, _meta(config, spec, chunk, wall))
+        if bar is not None:
+            recent = [r["success"] for r in rows]
+            bar.update(int(np.asarray(state.episodes).min()) - bar.n)
+            bar.set_postfix(success=f"{np.mean(recent):.2f}" if recent else "-",
+                            steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}")
+    if bar is not None:
+        bar.close()
+    final = evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes)
+    ckpt.save(chunk, state, _meta(config, spec, chunk, wall)) if chunk not in ckpt.all_steps() else None
+    ckpt.close()
+    summary = dict(map=trainer.env.name, method="ldsc", seeds=spec.seeds, chunks=chunk,
+                   env_steps_per_seed=int(np.asarray(state.env_steps)[0]),
+                   episodes_per_seed=np.asarray(state.episodes).tolist(), train_wall_s=wall,
+                   final_eval=final, options_in_use=np.asarray(state.options.trained[:, :, 1:].sum((1, 2))).tolist())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:
+    """Greedy evaluation: per seed, the success rate and mean steps over `n_episodes`."""
+    import jax
+    succ, steps, ret = [], [], []
+    for i in range(n_episodes):
+        ev = trainer.evaluate(state, jax.random.fold_in(key, i))
+        succ.append(ev["success"]), steps.append(ev["steps"]), ret.append(ev["episode_return"])
+    succ, steps, ret = np.array(succ), np.array(steps), np.array(ret)
+    return dict(success_rate=succ.mean(0).tolist(), steps=steps.mean(0).tolist(), episode_return=ret.mean(0).tolist())
+
+
+def _meta(config, spec, chunk, wall) -> dict[str, Any]:
+    return dict(config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall)
+
+
+def _append_jsonl(path: Path, rows: list[dict]) -> None:
+    with path.open("a") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+
+
+def _truncate_jsonl(path: Path, chunk: int) -> None:
+    """Drop rows written after checkpoint `chunk`: resuming regenerates them identically."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["chunk"] <= chunk]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(ln + "\n" for ln in keep))
+    tmp.replace(path)
+
+
+def _progress(enabled: bool, total: int, name: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=name, unit="ep", dynamic_ncols=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
+    p.add_argument("--tree", default=None, help="subgoal-tree JSON (default: the map's shipped tree)")
+    p.add_argument("--seeds", type=int, default=4, help="seeds, vmapped in one process (default 4)")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per seed (default 50)")
+    p.add_argument("--max-steps", type=int, default=2_000_000, help="env steps per seed at most")
+    p.add_argument("--chunk-steps", type=int, default=1000, help="env steps per compiled chunk (default 1000)")
+    p.add_argument("--eval-every", type=int, default=10, help="chunks between greedy evaluations")
+    p.add_argument("--eval-episodes", type=int, default=5, help="greedy episodes per seed per evaluation")
+    p.add_argument("--checkpoint-every", type=int, default=5, help="chunks between checkpoints")
+    p.add_argument("--seed", type=int, default=0, help="base random seed")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an LDSCConfig field, e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    try:
+        if args.resume:
+            if not (out / "config.json").exists():
+                raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
+            saved = json.loads((out / "config.json").read_text())
+            config, spec = config_from_dict(saved["config"]), RunSpec(**saved["run"])
+        else:
+            if out.exists() and any(out.iterdir()):
+                raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
+                               "that run or choose another --out")
+            from ldsc_jax.agents.config import LDSCConfig
+            config = apply_overrides(LDSCConfig(map=args.map, tree=args.tree), args.set)
+            spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
+                           chunk_steps=args.chunk_steps, eval_every=args.eval_every,
+                           eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
+                           base_seed=args.seed)
+            if min(spec.seeds, spec.episodes, spec.chunk_steps, spec.eval_every, spec.checkpoint_every,
+                   spec.eval_episodes) < 1:
+                raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
+                               "--checkpoint-every must be positive")
+            _validate(config)
+    except (BadInput, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps({k: summary[k] for k in ("map", "seeds", "env_steps_per_seed", "train_wall_s", "final_eval")}))
+    return 0
+
+
+def _validate(config) -> None:
+    """Load the map and tree now so bad input fails before any compile or write."""
+    import envs_mjx
+    from ldsc_jax.agents.ldsc import load_env_tree
+    env = envs_mjx.make(config.map, time_limit=config.time_limit)
+    load_env_tree(env, config.tree)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Orbax checkpoints of the whole training state, with the config and progress as JSON.
+
+Each checkpoint step holds `state` (every learner, optimiser, target network, replay buffer,
+option table, classifier, env state, RNG key and counter of every seed) and `meta` (the
+resolved config, the chunk index and whatever progress the caller records), so a
+checkpoint can be inspected or resumed without the original config file. Saves are atomic
+(orbax writes to a temporary directory and renames it) and only the last few are kept.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+class Checkpoints:
+    """A directory of checkpoints indexed by training chunk."""
+
+    def __init__(self, directory: str | Path, max_to_keep: int = 3):
+        self.directory = Path(directory).absolute()
+        self.manager = ocp.CheckpointManager(
+            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+            item_names=("state", "meta"))
+
+    def latest_step(self) -> int | None:
+        return self.manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return list(self.manager.all_steps())
+
+    def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
+        self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_flat(state)),
+                                                        meta=ocp.args.JsonSave(meta)))
+        self.manager.wait_until_finished()
+
+    def restore_meta(self, step: int | None = None) -> dict[str, Any]:
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"{self.directory}: no checkpoint found")
+        return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+
+    def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any]]:
+        """The state (shaped like `like`, e.g. a fresh `init` or its `jax.eval_shape`) and meta."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"{self.directory}: no checkpoint found")
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_flat(like))
+        out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                                 meta=ocp.args.JsonRestore()))
+        return _from_flat(out["state"], like), out["meta"]
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+def _to_flat(tree: Any) -> dict[str, Any]:
+    """{path: leaf} without zero-size leaves (orbax refuses them; mjx.Data has several)."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(path): leaf for path, leaf in leaves if leaf.size > 0}
+
+
+def _from_flat(flat: dict[str, Any], like: Any) -> Any:
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    leaves = [flat.get(jax.tree_util.keystr(path), leaf) for path, leaf in paths]
+    return jax.tree_util.tree_unflatten(treedef, leaves)
