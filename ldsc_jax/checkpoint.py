@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 
@@ -64,5 +65,6 @@ def _to_flat(tree: Any) -> dict[str, Any]:
 
 def _from_flat(flat: dict[str, Any], like: Any) -> Any:
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
-    leaves = [flat.get(jax.tree_util.keystr(path), leaf) for path, leaf in paths]
+    leaves = [flat[jax.tree_util.keystr(path)] if leaf.size > 0 else jnp.zeros(leaf.shape, leaf.dtype)
+              for path, leaf in paths]
     return jax.tree_util.tree_unflatten(treedef, leaves)

@@ -52,9 +52,10 @@ class Trainer:
         self._structural = jax.jit(jax.vmap(self.agent.structural_update), donate_argnums=0)
         self._evaluate = jax.jit(self._evaluate_impl)
 
-    def init(self, key: jax.Array) -> LDSCState:
-        """Independent initial states of all seeds, keyed by `fold_in(key, seed)`."""
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(self.n_seeds))
+    def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
+        """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
+        seed i starts the same whether it runs alone or in a batch."""
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(first_seed + jnp.arange(self.n_seeds))
         return self._init(keys)
 
     def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
@@ -103,7 +104,9 @@ class Trainer:
             (_, _, out), path = jax.lax.scan(body, (s, jnp.bool_(False), out0), None, length=T)
             return out, path
 
-        keys = jax.random.split(key, self.n_seeds)
+        # Derived from each seed's own key, so a seed evaluates the same alone or in a batch.
+        tag = jax.random.bits(key, dtype=jnp.uint32)
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, tag))(state.key)
         return jax.vmap(one)(state, keys)
 
     def evaluate(self, state: LDSCState, key: jax.Array | None = None) -> dict[str, np.ndarray]:

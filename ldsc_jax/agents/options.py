@@ -90,14 +90,12 @@ def available(table: OptionTable, init: jax.Array, term: jax.Array, g: jax.Array
 def add_examples(table: OptionTable, g, o, xy: jax.Array, positive: jax.Array, valid: jax.Array) -> OptionTable:
     """Append up to len(xy) labelled positions to option (g, o)'s example ring (rows with valid=False skipped)."""
     C = table.examples_xy.shape[2]
-    offsets = jnp.cumsum(valid) - 1
     count = jnp.sum(valid)
-    idx = (table.examples_next[g, o] + jnp.where(valid, offsets, 0)) % C
-    # Invalid rows write back what is there, so duplicates of an index never clobber real data.
-    keep = lambda buf, new: jnp.where(valid.reshape((-1,) + (1,) * (new.ndim - 1)), new, buf[g, o, idx])
-    ex_xy = table.examples_xy.at[g, o, idx].set(keep(table.examples_xy, xy))
-    ex_pos = table.examples_pos.at[g, o, idx].set(keep(table.examples_pos, positive))
-    ex_valid = table.examples_valid.at[g, o, idx].set(keep(table.examples_valid, valid))
+    # Invalid rows go out of bounds and are dropped, so they never collide with real rows.
+    idx = jnp.where(valid, (table.examples_next[g, o] + jnp.cumsum(valid) - 1) % C, C)
+    ex_xy = table.examples_xy.at[g, o, idx].set(xy, mode="drop")
+    ex_pos = table.examples_pos.at[g, o, idx].set(positive, mode="drop")
+    ex_valid = table.examples_valid.at[g, o, idx].set(valid, mode="drop")
     return table.replace(examples_xy=ex_xy, examples_pos=ex_pos, examples_valid=ex_valid,
                          examples_next=table.examples_next.at[g, o].add(count.astype(jnp.int32)))
 
