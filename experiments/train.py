@@ -137,6 +137,11 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
                                                      episodes=np.asarray(state.episodes).tolist(), **ev)])
         if chunk % spec.checkpoint_every == 0:
             ckpt.save(chunk, state, _meta(config, spec, chunk, wall))
+        if bar is None and (chunk % 10 == 0 or chunk == 1):
+            recent = [r["success"] for r in rows]
+            print(f"chunk {chunk} steps/seed {int(np.asarray(state.env_steps)[0])} episodes(min) "
+                  f"{int(np.asarray(state.episodes).min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
+                  f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}", flush=True)
         if bar is not None:
             recent = [r["success"] for r in rows]
             bar.update(int(np.asarray(state.episodes).min()) - bar.n)

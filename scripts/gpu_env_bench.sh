@@ -5,5 +5,4 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
   --target /tmp/site .whl/*.whl && export PYTHONPATH=/tmp/site:$PWD || exit 1
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
-python3 -m experiments.bench env --map point_maze --batch 1024,8192,65536 --steps 100 --json $OUT/env_point_maze.json 2>&1 | grep -v warp | tee $OUT/env_bench.log
-python3 -m experiments.bench env --map four_rooms --batch 8192 --steps 100 --json $OUT/env_four_rooms.json 2>&1 | grep -v warp | tee -a $OUT/env_bench.log
+python3 -m experiments.bench env --map point_maze --batch 1024,16384 --steps 50 --json $OUT/env_point_maze.json 2>&1 | grep -v warp | tee $OUT/env_bench.log
