@@ -152,7 +152,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     final = evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes)
     ckpt.save(chunk, state, _meta(config, spec, chunk, wall)) if chunk not in ckpt.all_steps() else None
     ckpt.close()
-    summary = dict(map=trainer.env.name, method="ldsc", seeds=spec.seeds, chunks=chunk,
+    summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, chunks=chunk,
                    env_steps_per_seed=int(np.asarray(state.env_steps)[0]),
                    episodes_per_seed=np.asarray(state.episodes).tolist(), train_wall_s=wall,
                    final_eval=final, options_in_use=np.asarray(state.options.trained[:, :, 1:].sum((1, 2))).tolist())
@@ -201,6 +201,7 @@ def _progress(enabled: bool, total: int, name: str):
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--method", default="ldsc", help="ldsc, dsc or ddpg (default ldsc)")
     p.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
     p.add_argument("--tree", default=None, help="subgoal-tree JSON (default: the map's shipped tree)")
     p.add_argument("--seeds", type=int, default=4, help="seeds, vmapped in one process (default 4)")
@@ -229,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
                                "that run or choose another --out")
             from ldsc_jax.agents.config import LDSCConfig
-            config = apply_overrides(LDSCConfig(map=args.map, tree=args.tree), args.set)
+            config = apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set)
             spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
                            chunk_steps=args.chunk_steps, eval_every=args.eval_every,
                            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
@@ -239,7 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
                                "--checkpoint-every must be positive")
             _validate(config)
-    except (BadInput, ValueError) as err:
+    except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress)
@@ -252,7 +253,8 @@ def _validate(config) -> None:
     import envs_mjx
     from ldsc_jax.agents.ldsc import load_env_tree
     env = envs_mjx.make(config.map, time_limit=config.time_limit)
-    load_env_tree(env, config.tree)
+    if config.method == "ldsc":
+        load_env_tree(env, config.tree)
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ class Trainer:
     def __init__(self, config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000):
         self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
-        self.tree = load_env_tree(self.env, config.tree)
+        self.tree = load_env_tree(self.env, config.tree) if config.method == "ldsc" else None
         self.agent = LDSC(config, self.env, self.tree)
         self._init = jax.jit(jax.vmap(self.agent.init))
         self._chunk = jax.jit(self._train_chunk, donate_argnums=0)
@@ -67,7 +67,7 @@ class Trainer:
         start_steps = np.asarray(state.env_steps)
         start_episodes = np.asarray(state.episodes)
         state, info = self._chunk(state)
-        if bool(jnp.any(state.options.needs_fit)):
+        if bool(jnp.any(self.agent.pending_structural(state))):
             state = self._structural(state)
         return state, self._episodes(info, start_steps, start_episodes)
 
@@ -90,8 +90,7 @@ class Trainer:
         agent, T = self.agent, self.env.time_limit
 
         def one(s: LDSCState, k):
-            env_state = agent.env.reset(k)
-            s = s.replace(env=env_state, control=agent._fresh_control(env_state.obs), key=k)
+            s = agent.begin_episode(s, k)
 
             def body(carry, _):
                 s, done, out = carry

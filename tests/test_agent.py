@@ -200,3 +200,41 @@ def test_config_rejects_impossible_capacities():
         LDSCConfig(example_capacity=10, positive_window=20)
     with pytest.raises(ValueError, match="replay_capacity"):
         LDSCConfig(replay_capacity=10)
+
+
+def test_dsc_on_a_one_subgoal_map_is_ldsc_on_its_one_plan_tree():
+    ldsc = make_train(small_config(), n_seeds=1, chunk_steps=200)
+    dsc = make_train(small_config(method="dsc", tree=None), n_seeds=1, chunk_steps=200)
+    a, b = ldsc.init(jax.random.PRNGKey(4)), dsc.init(jax.random.PRNGKey(4))
+    for _ in range(2):
+        a, la = ldsc.train_chunk(a)
+        b, lb = dsc.train_chunk(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_dsc_and_ddpg_pursue_only_the_final_goal():
+    env = envs_mjx.make("point_maze")
+    dsc = LDSC(LDSCConfig(method="dsc"), env, None)
+    for flags in ([0, 0, 0], [1, 0, 0], [1, 1, 0]):
+        assert np.asarray(dsc.subgoal_mask(jnp.array(flags, bool))).tolist() == [False, False, True]
+    assert dsc.O == 5 and dsc.tree_subgoals.tolist() == [False, False, True]
+    ddpg = LDSC(LDSCConfig(method="ddpg"), env, None)
+    assert ddpg.O == 1
+    with pytest.raises(ValueError, match="method"):
+        LDSCConfig(method="ppo")
+
+
+def test_flat_ddpg_reaches_the_nearby_goal():
+    trainer = make_train(small_config(method="ddpg", tree=None), n_seeds=2, chunk_steps=500)
+    state = trainer.init(jax.random.PRNGKey(1))
+    logs = []
+    for _ in range(10):
+        state, log = trainer.train_chunk(state)
+        logs.append(log)
+    success = np.concatenate([l.success for l in logs])
+    seed = np.concatenate([l.seed for l in logs])
+    late = max(success[seed == s][-30:].mean() for s in range(2))
+    early = max(success[seed == s][:20].mean() for s in range(2))
+    assert late >= 0.5 and late > early + 0.3, (early, late)
+    assert int(np.asarray(state.options.trained[:, :, 1:]).sum()) == 0      # flat: no options

@@ -9,6 +9,9 @@ from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.learners.dqn import DQNConfig
 
 
+METHODS = ("ldsc", "dsc", "ddpg")
+
+
 @dataclasses.dataclass(frozen=True)
 class LDSCConfig:
     """LDSC: a subgoal DQN over the LLM's tree, an option DQN per subgoal, DDPG option policies.
@@ -17,6 +20,7 @@ class LDSCConfig:
     code (shared/reference/DSC_NOTES.md); docs/ALGORITHM.md lists every choice.
     """
 
+    method: str = "ldsc"             # "ldsc", "dsc" (no LLM: one chain to the final goal) or "ddpg" (flat)
     map: str = "point_maze"          # shipped map name or layout-file path
     tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
     time_limit: int | None = None    # episode length override (None: the map's own)
@@ -38,6 +42,8 @@ class LDSCConfig:
     classifier: ClassifierConfig = ClassifierConfig()
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"LDSCConfig.method must be one of {', '.join(METHODS)}, got {self.method!r}")
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
                      "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
             value = getattr(self, name)

@@ -96,16 +96,30 @@ def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
 
 
 class LDSC:
-    """Builds the pure functions of one configuration: `init`, `step`, `structural_update`."""
+    """Builds the pure functions of one configuration: `init`, `step`, `structural_update`.
 
-    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree):
+    The baselines reuse the same machinery: `method="dsc"` has a single subgoal, the task's
+    final goal (no LLM tree; the subgoal flags stay in the observation), so one skill chain
+    grows backwards from it; `method="ddpg"` has only the final goal's global option, i.e.
+    one DDPG learner acting every step on the task reward.
+    """
+
+    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None):
         self.config, self.env, self.tree = config, env, tree
         self.S = env.n_subgoals
-        self.O = 1 + config.max_options
-        arrays: TreeArrays = tree.to_arrays()
-        self.children = jnp.asarray(arrays.children)
-        self.node_of_mask = jnp.asarray(arrays.node_of_mask)
-        self.tree_subgoals = np.asarray(arrays.children).any(axis=0)
+        self.O = 1 if config.method == "ddpg" else 1 + config.max_options
+        if config.method == "ldsc":
+            arrays: TreeArrays = tree.to_arrays()
+            self.children = jnp.asarray(arrays.children)
+            self.node_of_mask = jnp.asarray(arrays.node_of_mask)
+            self.tree_subgoals = np.asarray(arrays.children).any(axis=0)
+            self.tracked = jnp.ones(self.S, bool)
+        else:  # one subgoal: the final goal, from every node
+            final = np.eye(self.S, dtype=bool)[env.final_index]
+            self.children = jnp.asarray(np.stack([final, np.zeros_like(final)]))   # root -> final -> (end)
+            self.node_of_mask = jnp.asarray((np.arange(2 ** self.S) >> env.final_index) & 1, jnp.int32)
+            self.tree_subgoals = final
+            self.tracked = jnp.asarray(final)
         self.requires = jnp.asarray(env.requires)
         self.bits = jnp.asarray(1 << np.arange(self.S), jnp.int32)
         self.obs_size = env.observation_size
@@ -141,6 +155,15 @@ class LDSC:
         return Control(subgoal=jnp.int32(-1), option=jnp.int32(-1), sg_obs=obs, sg_return=f0, sg_steps=i0,
                        opt_obs=obs, opt_return=f0, opt_steps=i0, window_xy=jnp.zeros((W, 2)), window_n=i0,
                        ep_return=f0, ep_option_execs=i0)
+
+    def begin_episode(self, state: LDSCState, key: jax.Array) -> LDSCState:
+        """The state with a fresh episode (env reset, no active subgoal or option)."""
+        env_state = self.env.reset(key)
+        return state.replace(env=env_state, control=self._fresh_control(env_state.obs), key=key)
+
+    def pending_structural(self, state: LDSCState) -> jax.Array:
+        """Whether `structural_update` has work (some classifier asked for a fit)."""
+        return jnp.any(state.options.needs_fit)
 
     # -------------------------------------------------------------- helpers
     def subgoal_mask(self, achieved: jax.Array) -> jax.Array:
@@ -207,7 +230,7 @@ class LDSC:
         window_n = ctl.window_n + 1
 
         g_done = next_flags[g]
-        progressed = jnp.any(next_flags != flags)
+        progressed = jnp.any((next_flags != flags) & self.tracked)
         next_init = opt.in_initiation(table, next_xy)
         next_term = opt.termination(next_init, next_flags)
         reached = next_term[g, o]
