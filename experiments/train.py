@@ -89,7 +89,7 @@ class RunSpec:
 
 
 def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
-        stop_after_chunks: int | None = None) -> dict[str, Any]:
+        stop_after_chunks: int | None = None, desc: str | None = None) -> dict[str, Any]:
     """Train (or resume) one run into `out`; returns the summary. `stop_after_chunks`
     simulates an interruption (for tests)."""
     import jax
@@ -109,7 +109,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     else:
         (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
                                                      "run": dataclasses.asdict(spec)}, indent=2))
-    bar = _progress(progress, spec.episodes, trainer.env.name)
+    bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
     while True:

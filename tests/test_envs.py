@@ -18,7 +18,7 @@ def get_env(name, **kw):
 
 
 def test_names_and_api():
-    assert envs_mjx.names() == ["e_maze", "four_rooms", "point_maze", "tunnel", "u_maze"]
+    assert envs_mjx.names() == ["e_maze", "four_rooms", "key_room", "point_maze", "tunnel", "u_maze"]
     env = get_env("point_maze")
     assert env.subgoal_names == ("key", "remote", "door")
     assert env.observation_size == 7 + 3 and env.action_size == 2

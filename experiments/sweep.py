@@ -1,0 +1,298 @@
+"""Sweeps: every (map, method) of a grid, all seeds vmapped in one process, one run after another.
+
+    python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on key_room
+    python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
+    python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
+    python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
+
+Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
+checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
+OUT/results.csv (Table I: success rate, completion time, average reward, wall-clock; mean
+and standard deviation over seeds) and OUT/reward_curves.png (mean and 95% interval over
+seeds, one panel per map, one line per method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from experiments.train import BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, run
+
+METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
+PAPER = {  # Table I of the paper: success rate %, time
+    ("point_maze", "dsc"): ("0 ± 0", "1063 ± 274"), ("point_maze", "ddpg"): ("0 ± 0", "1187 ± 116"),
+    ("point_maze", "option_critic"): ("0 ± 0", "1030 ± 147"), ("point_maze", "ldsc"): ("100 ± 0", "485 ± 174"),
+    ("four_rooms", "dsc"): ("86 ± 8", "1035 ± 479"), ("four_rooms", "ddpg"): ("0 ± 0", "1331 ± 355"),
+    ("four_rooms", "option_critic"): ("0 ± 0", "1181 ± 500"), ("four_rooms", "ldsc"): ("95 ± 2", "678 ± 208"),
+    ("e_maze", "dsc"): ("0 ± 0", "1345 ± 145"), ("e_maze", "ddpg"): ("0 ± 0", "1344 ± 83"),
+    ("e_maze", "option_critic"): ("0 ± 0", "960 ± 306"), ("e_maze", "ldsc"): ("100 ± 0", "86.5 ± 12.5"),
+    ("tunnel", "dsc"): ("0 ± 0", "1368 ± 370"), ("tunnel", "ddpg"): ("0 ± 0", "1527 ± 527"),
+    ("tunnel", "option_critic"): ("0 ± 0", "1349 ± 349"), ("tunnel", "ldsc"): ("81.8 ± 3.6", "906 ± 306"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """The grid and the per-run settings; every field is a command-line option."""
+
+    maps: tuple[str, ...] = ("key_room",)
+    methods: tuple[str, ...] = ("ldsc", "dsc")
+    seeds: int = 3
+    episodes: int = 120
+    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
+    max_steps: int = 2_000_000
+    chunk_steps: int = 500
+    eval_every: int = 10
+    eval_episodes: int = 3
+    checkpoint_every: int = 5
+    base_seed: int = 0
+    tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
+    overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
+
+
+PRESETS = {
+    "quick": SweepConfig(),
+    "paper": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
+                         methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
+                         episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
+                         eval_episodes=5, checkpoint_every=10, overrides=()),
+}
+
+
+def run_config(sweep: SweepConfig, map_name: str, method: str):
+    """The agent config of one (map, method) run."""
+    from ldsc_jax.agents.config import LDSCConfig
+    tree = sweep.tree if method == "ldsc" else None
+    return apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), sweep.overrides)
+
+
+def run_spec(sweep: SweepConfig, map_name: str) -> RunSpec:
+    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
+    return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
+                   eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
+                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed)
+
+
+def validate(sweep: SweepConfig) -> None:
+    """Every bad value fails here, before any compile or write."""
+    import envs_mjx
+    from ldsc_jax.agents.ldsc import load_env_tree
+    if not sweep.maps or not sweep.methods:
+        raise BadInput("--maps and --methods need at least one entry each")
+    bad = [m for m in sweep.methods if m not in METHODS]
+    if bad:
+        raise BadInput(f"unknown method {bad[0]!r}: choose from {', '.join(METHODS)}")
+    for field in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every", "max_steps"):
+        if getattr(sweep, field) < 1:
+            raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
+    if sweep.tree and len(sweep.maps) > 1:
+        raise BadInput("--tree applies to one map; give a single --maps entry with it")
+    for map_name in sweep.maps:
+        env = envs_mjx.make(map_name)
+        for method in sweep.methods:
+            config = run_config(sweep, map_name, method)
+            if method == "ldsc":
+                load_env_tree(env, config.tree)
+
+
+def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True) -> list[dict[str, Any]]:
+    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        (out / "sweep.json").write_text(json.dumps(dataclasses.asdict(sweep), indent=2))
+    summaries = []
+    for map_name in sweep.maps:
+        for method in sweep.methods:
+            run_dir = out / Path(map_name).stem / method
+            if (run_dir / "summary.json").exists():
+                summaries.append(json.loads((run_dir / "summary.json").read_text()))
+                continue
+            config = run_config(sweep, map_name, method)
+            summaries.append(run(config, run_spec(sweep, map_name), run_dir,
+                                 resume=(run_dir / "config.json").exists(), progress=progress,
+                                 desc=f"{Path(map_name).stem}/{method}"))
+    write_results(out, sweep)
+    return summaries
+
+
+def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
+    runs = []
+    for map_name in sweep.maps:
+        for method in sweep.methods:
+            run_dir = out / Path(map_name).stem / method
+            if not (run_dir / "summary.json").exists():
+                continue
+            summary = json.loads((run_dir / "summary.json").read_text())
+            episodes = [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines() if line]
+            runs.append(dict(map=Path(map_name).stem, method=method, summary=summary, episodes=episodes))
+    return runs
+
+
+def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1) -> list[dict[str, Any]]:
+    """Table I rows: final greedy evaluation and training returns, mean and std over seeds."""
+    rows = []
+    for r in runs:
+        ev = r["summary"]["final_eval"]
+        success = np.array(ev["success_rate"]) * 100
+        steps = np.array(ev["steps"], float)
+        seeds = r["summary"]["seeds"]
+        returns = np.array([np.mean([e["episode_return"] for e in r["episodes"] if e["seed"] == s] or [np.nan])
+                            for s in range(seeds)])
+        rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
+                         success_mean=success.mean(), success_std=success.std(),
+                         steps_mean=steps.mean(), steps_std=steps.std(),
+                         sim_seconds_mean=steps.mean() * step_seconds, sim_seconds_std=steps.std() * step_seconds,
+                         avg_reward_mean=np.nanmean(returns), avg_reward_std=np.nanstd(returns),
+                         episodes=int(min(r["summary"]["episodes_per_seed"])),
+                         env_steps_per_seed=r["summary"]["env_steps_per_seed"],
+                         wall_s=r["summary"]["train_wall_s"]))
+    return rows
+
+
+def write_results(out: Path, sweep: SweepConfig) -> None:
+    runs = load_runs(out, sweep)
+    if not runs:
+        return
+    rows = table_rows(runs)
+    with (out / "results.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| map | method | success rate % | completion time (steps) | time (sim. s) | average reward | "
+             "episodes | env steps / seed | wall (s) | paper success % | paper time |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
+        lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
+                     f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['sim_seconds_mean']:.1f} ± "
+                     f"{r['sim_seconds_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
+                     f"{r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {paper[0]} | {paper[1]} |")
+    lines += ["", f"Seeds per run: {rows[0]['seeds']}. Success rate and completion time come from the final "
+              "greedy evaluation (failed episodes count as the time limit); average reward is the mean "
+              "training-episode return; ± is the standard deviation over seeds; one env step is 0.1 s of "
+              "simulated time. Paper columns: Table I of the LDSC paper (its 'Time (s)' is undefined there)."]
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    plot_curves(runs, out / "reward_curves.png")
+
+
+def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(episode index, mean, 95% half-width) of the moving-average return over seeds."""
+    per_seed = [np.array([e["episode_return"] for e in episodes if e["seed"] == s]) for s in range(seeds)]
+    n = min(len(x) for x in per_seed)
+    if n == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    smooth = np.stack([np.convolve(x[:n], np.ones(window) / window, mode="valid") if n >= window else x[:n]
+                       for x in per_seed])
+    mean = smooth.mean(0)
+    half = 1.96 * smooth.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else np.zeros_like(mean)
+    return np.arange(len(mean)), mean, half
+
+
+def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    maps = list(dict.fromkeys(r["map"] for r in runs))
+    fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.4), squeeze=False)
+    for ax, map_name in zip(axes[0], maps):
+        for r in (r for r in runs if r["map"] == map_name):
+            x, mean, half = reward_curves(r["episodes"], r["summary"]["seeds"])
+            ax.plot(x, mean, label=r["method"])
+            ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+        ax.set_title(map_name)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(t for t in (s.strip() for s in text.split(",")) if t)
+
+
+def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, bool]:
+    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
+                   help="starting settings: quick (CPU, ~10 min) or paper (Table I grid, GPU); default quick")
+    p.add_argument("--config", metavar="FILE", help="JSON file with SweepConfig fields (applied after the preset)")
+    p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")
+    p.add_argument("--methods", type=_csv, help=f"comma-separated methods from {', '.join(METHODS)}")
+    p.add_argument("--seeds", type=int, help="seeds per run, vmapped in one process")
+    p.add_argument("--episodes", type=int, help="training episodes per seed")
+    p.add_argument("--max-steps", type=int, help="env steps per seed at most")
+    p.add_argument("--chunk-steps", type=int, help="env steps per compiled chunk")
+    p.add_argument("--eval-every", type=int, help="chunks between greedy evaluations")
+    p.add_argument("--eval-episodes", type=int, help="greedy episodes per seed per evaluation")
+    p.add_argument("--checkpoint-every", type=int, help="chunks between checkpoints")
+    p.add_argument("--seed", type=int, dest="base_seed", help="base random seed")
+    p.add_argument("--tree", help="subgoal-tree JSON for LDSC (with a single map)")
+    p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
+                   help="agent config override, e.g. --set gestation=3 (replaces the preset's overrides)")
+    p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+    out = Path(args.out or f"runs/sweep-{args.preset}")
+    if args.resume:
+        if not (out / "sweep.json").exists():
+            raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
+        saved = json.loads((out / "sweep.json").read_text())
+        return _from_dict(saved), out, True, not args.no_progress
+    if out.exists() and any(out.iterdir()):
+        raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
+    sweep = PRESETS[args.preset]
+    if args.config:
+        try:
+            data = json.loads(Path(args.config).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise BadInput(f"{args.config}: cannot read the sweep config: {err}") from None
+        names = {f.name for f in dataclasses.fields(SweepConfig)}
+        if not isinstance(data, dict) or set(data) - names:
+            extra = sorted(set(data) - names) if isinstance(data, dict) else ["(not an object)"]
+            raise BadInput(f"{args.config}: unknown field {extra[0]!r}; fields are {', '.join(sorted(names))}")
+        sweep = _from_dict({**dataclasses.asdict(sweep), **data})
+    given = {k: v for k, v in vars(args).items()
+             if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
+    if args.set is not None:
+        given["overrides"] = tuple(args.set)
+    return dataclasses.replace(sweep, **given), out, False, not args.no_progress
+
+
+def _from_dict(data: dict[str, Any]) -> SweepConfig:
+    data = dict(data)
+    for key in ("maps", "methods", "overrides"):
+        data[key] = tuple(data[key])
+    data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
+    return SweepConfig(**data)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        sweep, out, resume, progress = parse_args(argv)
+        validate(sweep)
+    except BadInput as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    sweep_run(sweep, out, resume=resume, progress=progress)
+    print((out / "results.md").read_text())
+    print(f"results in {out}/ (results.md, results.csv, reward_curves.png, one folder per run)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
