@@ -15,6 +15,12 @@ TINY = Path(__file__).parent / "data" / "tiny_room.toml"
 CHUNK = 80         # env steps per compiled chunk
 CHUNKS = 75
 
+# Compiling MJX physics dominates this file's time on a CPU. Cheaper LLVM passes cut compile
+# time by about a quarter at no run-time cost; programs that run briefly also skip backend
+# optimisation (about half the compile time, about 3x slower to run).
+LEAN = {"xla_llvm_disable_expensive_passes": True}
+QUICK = {**LEAN, "xla_backend_optimization_level": 0}
+
 
 @pytest.fixture(scope="module")
 def env():
@@ -22,8 +28,9 @@ def env():
 
 
 def small_agent(env, **kw) -> OptionCritic:
-    """Small networks so that a CPU learns the tiny room in seconds."""
-    base = dict(hidden=(64, 64), critic_hidden=(64, 64), replay_capacity=10_000, eps_decay_steps=2_000)
+    """Small networks and batches so that a CPU learns the tiny room in seconds."""
+    base = dict(hidden=(64, 64), critic_hidden=(64, 64), batch_size=32, replay_capacity=10_000,
+                eps_decay_steps=2_000)
     base.update(kw)
     return OptionCritic(OptionCriticConfig(**base), env)
 
@@ -34,10 +41,11 @@ def init_seeds(init, seeds, key=jax.random.PRNGKey(0)):
     return jax.tree.map(lambda *x: jnp.stack(x), *states)
 
 
-def make_chunk(agent):
+def make_chunk(agent, compiler_options=LEAN):
     """The Trainer's training program: `step` vmapped over seeds inside a `lax.scan`."""
     step = jax.vmap(lambda s: agent.step(s, learn=True, explore=True))
-    return jax.jit(lambda state: jax.lax.scan(lambda s, _: step(s), state, None, length=CHUNK))
+    return jax.jit(lambda state: jax.lax.scan(lambda s, _: step(s), state, None, length=CHUNK),
+                   compiler_options=compiler_options)
 
 
 def random_batch(agent, seed, B, done=None):
@@ -100,13 +108,14 @@ class Hand:
 
     def __init__(self, env):
         self.agent = agent = small_agent(env, hidden=(32, 32), critic_hidden=(32, 32), lr=3e-3)
-        self.init_learner = jax.jit(agent.init_learner)
-        self.update = jax.jit(agent.update)
-        self.heads = jax.jit(agent.heads)
-        self.q_u = jax.jit(agent.q_u)
-        self.target_option_values = jax.jit(agent.target_option_values)
-        self.critic_target = jax.jit(agent.critic_target)
-        self.termination_loss = jax.jit(jax.value_and_grad(agent.termination_loss))
+        jit = lambda f: jax.jit(f, compiler_options=QUICK)
+        self.init_learner = jit(agent.init_learner)
+        self.update = jit(agent.update)
+        self.heads = jit(agent.heads)
+        self.q_u = jit(agent.q_u)
+        self.target_option_values = jit(agent.target_option_values)
+        self.critic_target = jit(agent.critic_target)
+        self.termination_loss = jit(jax.value_and_grad(agent.termination_loss))
 
 
 @pytest.fixture(scope="module")
@@ -197,15 +206,15 @@ def test_update_moves_values_towards_targets(hand):
 def tiny_run(env):
     """2 seeds trained on the tiny room for CHUNKS x CHUNK steps (the shared compiled run)."""
     agent = small_agent(env)
-    chunk, init = make_chunk(agent), jax.jit(agent.init)
+    chunk, init = make_chunk(agent), jax.jit(agent.init, compiler_options=QUICK)
     state = init_seeds(init, [0, 1])
-    states, infos = [], []
+    first, infos = None, []
     for _ in range(CHUNKS):
         state, info = chunk(state)
-        states.append(jax.device_get(state) if not states else None)
+        first = jax.device_get(state) if first is None else first
         infos.append(jax.device_get(info))
     info = jax.tree.map(lambda *x: np.concatenate(x), *infos)
-    return agent, init, states[0], state, info
+    return agent, init, first, state, info
 
 
 def episodes(info, seed):
@@ -220,7 +229,8 @@ def test_rollout_shapes_terminations_and_episodes(tiny_run):
     assert info.option.shape == (T, 2) and info.xy.shape == (T, 2, 2) and info.episode_done.shape == (T, 2)
     np.testing.assert_array_equal(state.env_steps, [T, T])
     np.testing.assert_array_equal(state.episodes, info.episode_done.sum(0))
-    assert state.replay.size.tolist() == [T, T] and state.learner.n_updates.tolist() == [T - 63, T - 63]
+    updates = T - agent.config.batch_size + 1          # one per step once the replay holds a batch
+    assert state.replay.size.tolist() == [T, T] and state.learner.n_updates.tolist() == [updates, updates]
     assert all(np.isfinite(np.asarray(v)).all() for v in state.metrics.values())
     assert (np.asarray(state.metrics["critic_loss"]) > 0).all()
     assert (info.options_in_use == agent.O).all() and (info.subgoal == 0).all()
@@ -246,7 +256,9 @@ def test_option_critic_learns_the_tiny_room(tiny_run):
     early = np.array([e["episode_steps"][:20].mean() for e in eps])
     late = np.array([e["episode_steps"][-30:].mean() for e in eps])
     late_success = np.array([e["success"][-30:].mean() for e in eps])
-    assert late.mean() < 0.5 * early.mean(), (early, late)   # episodes get much shorter (limit 60)
+    # Episodes get much shorter (limit 60, about 4 steps when solved); over base keys 0..3
+    # the ratio was 0.25, 0.19, 0.22, 0.12 and the best seed's late length 3 to 10.
+    assert late.mean() < 0.5 * early.mean(), (early, late)
     best = int(np.argmin(late))
     assert late[best] < 15 and late_success[best] >= 0.9, (late, late_success)
 
@@ -261,14 +273,14 @@ def test_option_critic_learns_the_tiny_room(tiny_run):
             return (s, done | i.episode_done, jnp.where(done, steps, steps + 1)), i.success & ~done
         (_, _, steps), success = jax.lax.scan(body, (s, jnp.bool_(False), jnp.int32(0)), None, length=60)
         return success.any(), steps
-    success, steps = jax.jit(evaluate)(seed_state, jax.random.PRNGKey(11))
+    success, steps = jax.jit(evaluate, compiler_options=QUICK)(seed_state, jax.random.PRNGKey(11))
     assert bool(success) and int(steps) <= 20, (bool(success), int(steps))
 
 
 def test_seed_in_a_batch_equals_the_seed_alone(tiny_run):
     agent, init, batched_first_chunk, _, info = tiny_run
     alone = init_seeds(init, [1])
-    alone, alone_info = jax.device_get(make_chunk(agent)(alone))
+    alone, alone_info = jax.device_get(make_chunk(agent, QUICK)(alone))
     # Batched XLA kernels round differently; contact physics and learning amplify the
     # differences (to ~1e-4 after CHUNK = 80 steps, ~4e-3 after 100), so compare early.
     np.testing.assert_array_equal(info.option[:CHUNK, 1], alone_info.option[:, 0])
@@ -276,4 +288,4 @@ def test_seed_in_a_batch_equals_the_seed_alone(tiny_run):
     pick = jax.tree.map(lambda x: np.asarray(x)[1:2], batched_first_chunk)
     for a, b in zip(jax.tree.leaves(pick), jax.tree.leaves(alone)):
         np.testing.assert_allclose(a, b, rtol=1e-2, atol=1e-2)
-    assert int(alone.learner.n_updates[0]) == CHUNK - 63
+    assert int(alone.learner.n_updates[0]) == CHUNK - agent.config.batch_size + 1

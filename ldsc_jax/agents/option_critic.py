@@ -61,7 +61,8 @@ class OptionCriticConfig:
     replay_capacity: int = 100_000
     eps_start: float = 1.0       # option epsilon-greedy: linear eps_start -> eps_end ...
     eps_end: float = 0.05
-    eps_decay_steps: int = 20_000  # ... over this many env steps of the seed
+    eps_decay_steps: int = 20_000  # ... over this many env steps of the seed (our choice; jeanharb's
+                                   # Atari runs decay to 0.1 over 1e6 frames)
     log_std_min: float = -5.0    # clip of the policies' log-std (as in SAC)
     log_std_max: float = 2.0
 
