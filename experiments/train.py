@@ -36,7 +36,9 @@ def config_from_dict(data: dict[str, Any]):
     from ldsc_jax.learners.ddpg import DDPGConfig
     from ldsc_jax.learners.dqn import DQNConfig
 
-    nested = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
+    from ldsc_jax.agents.option_critic import OptionCriticConfig
+    nested = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig,
+              "option_critic": OptionCriticConfig}
     kwargs = {}
     for key, value in data.items():
         if key in nested:
@@ -155,7 +157,9 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, chunks=chunk,
                    env_steps_per_seed=int(np.asarray(state.env_steps)[0]),
                    episodes_per_seed=np.asarray(state.episodes).tolist(), train_wall_s=wall,
-                   final_eval=final, options_in_use=np.asarray(state.options.trained[:, :, 1:].sum((1, 2))).tolist())
+                   final_eval=final)
+    if hasattr(state, "options"):
+        summary["options_in_use"] = np.asarray(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -201,7 +205,7 @@ def _progress(enabled: bool, total: int, name: str):
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--method", default="ldsc", help="ldsc, dsc or ddpg (default ldsc)")
+    p.add_argument("--method", default="ldsc", help="ldsc, dsc, ddpg or option_critic (default ldsc)")
     p.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
     p.add_argument("--tree", default=None, help="subgoal-tree JSON (default: the map's shipped tree)")
     p.add_argument("--seeds", type=int, default=4, help="seeds, vmapped in one process (default 4)")

@@ -17,7 +17,9 @@ import numpy as np
 
 import envs_mjx
 from ldsc_jax.agents.config import LDSCConfig
-from ldsc_jax.agents.ldsc import LDSC, LDSCState, StepInfo, load_env_tree
+from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
+from ldsc_jax.agents.option_critic import OptionCritic
+from ldsc_jax.agents.types import StepInfo
 
 
 @dataclasses.dataclass
@@ -46,7 +48,10 @@ class Trainer:
         self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
         self.tree = load_env_tree(self.env, config.tree) if config.method == "ldsc" else None
-        self.agent = LDSC(config, self.env, self.tree)
+        if config.method == "option_critic":
+            self.agent = OptionCritic(config.option_critic, self.env)
+        else:
+            self.agent = LDSC(config, self.env, self.tree)
         self._init = jax.jit(jax.vmap(self.agent.init))
         self._chunk = jax.jit(self._train_chunk, donate_argnums=0)
         self._structural = jax.jit(jax.vmap(self.agent.structural_update), donate_argnums=0)

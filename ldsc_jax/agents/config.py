@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 
+from ldsc_jax.agents.option_critic import OptionCriticConfig
 from ldsc_jax.classifiers import ClassifierConfig
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.learners.dqn import DQNConfig
 
 
-METHODS = ("ldsc", "dsc", "ddpg")
+METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -20,7 +21,7 @@ class LDSCConfig:
     code (shared/reference/DSC_NOTES.md); docs/ALGORITHM.md lists every choice.
     """
 
-    method: str = "ldsc"             # "ldsc", "dsc" (no LLM: one chain to the final goal) or "ddpg" (flat)
+    method: str = "ldsc"             # "ldsc", "dsc" (one chain to the final goal), "ddpg" (flat), "option_critic"
     map: str = "point_maze"          # shipped map name or layout-file path
     tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
     time_limit: int | None = None    # episode length override (None: the map's own)
@@ -40,6 +41,7 @@ class LDSCConfig:
     option_dqn: DQNConfig = DQNConfig()
     subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=2_000)  # subgoal decisions are ~100x rarer
     classifier: ClassifierConfig = ClassifierConfig()
+    option_critic: OptionCriticConfig = OptionCriticConfig()   # used by method="option_critic"
 
     def __post_init__(self):
         if self.method not in METHODS:

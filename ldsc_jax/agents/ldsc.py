@@ -18,6 +18,7 @@ from envs_mjx.point_robot import EnvState, PointMazeEnv
 from ldsc_jax import replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.types import SMDPTransition, Transition
 from ldsc_jax.tree import MapSubgoals, SubgoalTree, TreeArrays, builtin_tree_path, load_tree
@@ -66,22 +67,6 @@ class LDSCState:
     key: jax.Array
     env_steps: jax.Array            # int32
     episodes: jax.Array             # int32
-
-
-@struct.dataclass
-class StepInfo:
-    """Per-step outputs; rows with `episode_done` carry the finished episode's metrics."""
-
-    episode_done: jax.Array
-    episode_return: jax.Array
-    success: jax.Array
-    episode_steps: jax.Array
-    subgoals_reached: jax.Array
-    options_in_use: jax.Array
-    option_executions: jax.Array
-    subgoal: jax.Array
-    option: jax.Array
-    xy: jax.Array
 
 
 def map_subgoals(env: PointMazeEnv) -> MapSubgoals:

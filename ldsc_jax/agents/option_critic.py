@@ -39,7 +39,7 @@ from flax import struct
 
 from envs_mjx.point_robot import EnvState, PointMazeEnv
 from ldsc_jax import replay
-from ldsc_jax.agents.ldsc import StepInfo
+from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.networks import MLP
 
 METRICS = ("critic_loss", "q_loss", "policy_loss", "termination_loss", "q_mean", "beta_mean", "log_prob")
@@ -319,8 +319,9 @@ class OptionCritic:
         updates, net_opt = self.tx.update(grads, learner.net_opt, learner.net)
         net = optax.apply_updates(learner.net, updates)
 
-        new = OCLearner(net=net, critic=critic, target_critic=optax.incremental_update(critic, learner.target_critic, c.tau),
-                        net_opt=net_opt, critic_opt=critic_opt, n_updates=learner.n_updates + 1)
+        target_critic = optax.incremental_update(critic, learner.target_critic, c.tau)
+        new = OCLearner(net=net, critic=critic, target_critic=target_critic, net_opt=net_opt,
+                        critic_opt=critic_opt, n_updates=learner.n_updates + 1)
         has_data = jnp.sum(weight) > 0
         new = jax.tree.map(lambda a, b: jnp.where(has_data, a, b), new, learner)
         return new, dict(critic_loss=critic_loss, **aux)
