@@ -1,0 +1,137 @@
+"""Command-line programs: train/resume, the sweep's files and refusals, the benchmark."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import sweep as sweep_mod
+from experiments import train as train_mod
+
+DATA = Path(__file__).parent / "data"
+SMALL = ("ddpg.hidden=[32,32]", "replay_capacity=5000", "smdp_capacity=500", "example_capacity=64")
+
+
+def tiny_sweep(**kw):
+    base = dict(maps=(str(DATA / "tiny_room.toml"),), methods=("ldsc", "dsc"), seeds=2, episodes=4,
+                chunk_steps=100, eval_every=2, eval_episodes=1, checkpoint_every=1,
+                tree=str(DATA / "tiny_room_tree.json"), overrides=SMALL)
+    base.update(kw)
+    return sweep_mod.SweepConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "out"
+    sweep = tiny_sweep()
+    sweep_mod.validate(sweep)
+    sweep_mod.sweep_run(sweep, out, progress=False)
+    return sweep, out
+
+
+def test_sweep_writes_runs_table_and_plots(finished_sweep):
+    sweep, out = finished_sweep
+    assert json.loads((out / "sweep.json").read_text())["methods"] == ["ldsc", "dsc"]
+    for method in ("ldsc", "dsc"):
+        run_dir = out / "tiny_room" / method
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["method"] == method and summary["seeds"] == 2
+        assert min(summary["episodes_per_seed"]) >= 4
+        rows = [json.loads(l) for l in (run_dir / "episodes.jsonl").read_text().splitlines()]
+        assert {r["seed"] for r in rows} == {0, 1}
+        assert all(r["episode_steps"] <= 60 for r in rows)
+        assert (run_dir / "checkpoints").is_dir() and (run_dir / "config.json").exists()
+        assert len(summary["final_eval"]["success_rate"]) == 2
+    table = (out / "results.md").read_text()
+    assert "| tiny_room | ldsc |" in table and "| tiny_room | dsc |" in table
+    csv_rows = (out / "results.csv").read_text().splitlines()
+    assert csv_rows[0].startswith("map,method,seeds,success_mean") and len(csv_rows) == 3
+    assert (out / "reward_curves.png").stat().st_size > 5000
+
+
+def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_sweep, capsys):
+    sweep, out = finished_sweep
+    before = (out / "tiny_room" / "ldsc" / "episodes.jsonl").read_text()
+    assert sweep_mod.main(["--out", str(out), "--maps", "u_maze"]) == 2
+    assert "already holds results; pass --resume" in capsys.readouterr().err
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert (out / "tiny_room" / "ldsc" / "episodes.jsonl").read_text() == before
+
+
+def test_interrupted_run_resumes_to_the_same_results(tmp_path):
+    sweep = tiny_sweep(episodes=6)
+    config, spec = sweep_mod.run_config(sweep, sweep.maps[0], "ldsc"), sweep_mod.run_spec(sweep, sweep.maps[0])
+    straight = train_mod.run(config, spec, tmp_path / "a", progress=False)
+    partial = train_mod.run(config, spec, tmp_path / "b", progress=False, stop_after_chunks=2)
+    assert partial["interrupted"]
+    # A half-written chunk after the last checkpoint is dropped and regenerated.
+    with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
+        f.write(json.dumps({"chunk": 99, "seed": 0}) + "\n")
+    resumed = train_mod.run(config, spec, tmp_path / "b", resume=True, progress=False)
+    assert resumed["final_eval"] == straight["final_eval"]
+    assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
+    assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "b" / "episodes.jsonl").read_text()
+
+
+@pytest.mark.parametrize("argv, phrase", [
+    (["--maps", "nowhere"], "unknown map 'nowhere'"),
+    (["--methods", "ldsc,ppo"], "unknown method 'ppo'"),
+    (["--seeds", "0"], "--seeds must be a positive integer"),
+    (["--set", "max_options=0"], "max_options must be a positive integer"),
+    (["--set", "nonsense=1"], "unknown field 'nonsense'"),
+    (["--set", "gestation"], "expected KEY=VALUE"),
+    (["--maps", "u_maze,e_maze", "--tree", "x.json"], "--tree applies to one map"),
+])
+def test_bad_sweep_values_exit_2_before_writing(tmp_path, capsys, argv, phrase):
+    out = tmp_path / "never"
+    assert sweep_mod.main(argv + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and phrase in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_bad_tree_and_layout_files_exit_2(tmp_path, capsys):
+    tree = tmp_path / "tree.json"
+    tree.write_text('{"format": "ldsc-tree/1", "map": "u_maze", "subgoals": {}, "tasks": [{"instruction": "x", '
+                    '"plans": [["gole"]]}]}')
+    assert sweep_mod.main(["--maps", "u_maze", "--methods", "ldsc", "--tree", str(tree),
+                           "--out", str(tmp_path / "o1")]) == 2
+    err = capsys.readouterr().err
+    assert str(tree) in err and "unknown subgoal 'gole'" in err
+    layout = tmp_path / "m.toml"
+    layout.write_text('layout = """\n###\n#S\n###\n"""\n')
+    assert sweep_mod.main(["--maps", str(layout), "--out", str(tmp_path / "o2")]) == 2
+    assert f"{layout}:" in capsys.readouterr().err
+    cfg = tmp_path / "sweep.json"
+    cfg.write_text('{"seedz": 3}')
+    assert sweep_mod.main(["--config", str(cfg), "--out", str(tmp_path / "o3")]) == 2
+    assert "unknown field 'seedz'" in capsys.readouterr().err
+
+
+def test_config_file_and_overrides_resolve(tmp_path):
+    cfg = tmp_path / "sweep.json"
+    cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
+    sweep, out, resume, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
+    assert (sweep.seeds, sweep.methods, sweep.episodes, resume) == (5, ("ddpg",), 7, False)
+    paper = sweep_mod.PRESETS["paper"]
+    assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
+    config = train_mod.apply_overrides(sweep_mod.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
+    assert config.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
+    assert train_mod.config_from_dict(train_mod.config_to_dict(config)) == config
+
+
+def test_reward_curve_statistics():
+    episodes = [{"seed": s, "episode_return": float(r)} for s in range(2) for r in ([-10] * 5 if s == 0 else [-20] * 5)]
+    x, mean, half = sweep_mod.reward_curves(episodes, seeds=2, window=2)
+    np.testing.assert_allclose(mean, -15.0)
+    np.testing.assert_allclose(half, 1.96 * np.std([-10, -20], ddof=1) / np.sqrt(2))
+    assert len(x) == 4
+
+
+def test_env_bench_reports_both_rates(capsys):
+    from experiments import bench
+    assert bench.main(["env", "--map", "u_maze", "--batch", "4", "--steps", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "env" in out and "bare MJX" in out and "batch       4" in out
+    assert bench.main(["env", "--batch", "x"]) == 2
