@@ -176,7 +176,14 @@ def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:
 
 
 def _meta(config, spec, chunk, wall) -> dict[str, Any]:
-    return dict(config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall)
+    """Checkpoint metadata: the config, progress, and the map and tree files themselves, so a
+    checkpoint can be inspected or resumed on a machine that lacks them."""
+    import envs_mjx
+    from ldsc_jax.tree import builtin_tree_path
+    tree = config.tree or (str(builtin_tree_path(Path(config.map).stem)) if config.method == "ldsc" else None)
+    return dict(config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall,
+                layout_text=envs_mjx.map_path(config.map).read_text(),
+                tree_json=Path(tree).read_text() if tree else None)
 
 
 def _append_jsonl(path: Path, rows: list[dict]) -> None:
