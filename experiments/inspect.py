@@ -123,7 +123,8 @@ def tree_values(trainer, state, seed: int) -> list[str]:
     return lines
 
 
-def print_report(trainer, state, meta, out=sys.stdout) -> None:
+def print_report(trainer, state, meta, out=None) -> None:
+    out = out or sys.stdout
     seeds = meta["run"]["seeds"]
     print(f"run: method {trainer.config.method}, map {trainer.env.name}, {seeds} seeds, chunk {meta['chunk']}, "
           f"{int(np.asarray(state.env_steps)[0])} env steps per seed, training wall {meta.get('wall_s', 0):.0f} s",

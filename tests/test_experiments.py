@@ -135,3 +135,33 @@ def test_env_bench_reports_both_rates(capsys):
     out = capsys.readouterr().out
     assert "env" in out and "bare MJX" in out and "batch       4" in out
     assert bench.main(["env", "--batch", "x"]) == 2
+
+
+def test_inspect_prints_options_and_plots_figures(finished_sweep, tmp_path, capsys):
+    from experiments import inspect
+    _, out = finished_sweep
+    assert inspect.main([str(out / "tiny_room" / "ldsc"), "--plot", str(tmp_path / "fig"),
+                         "--json", str(tmp_path / "options.json")]) == 0
+    text = capsys.readouterr().out
+    assert "method ldsc, map tiny_room, 2 seeds" in text and "subgoal values Q_phi" in text
+    assert "goal            0 global" in text
+    table = json.loads((tmp_path / "options.json").read_text())
+    assert table["0"][0]["kind"] == "global" and table["0"][0]["coverage"] == 1.0
+    assert {p.name for p in (tmp_path / "fig").iterdir()} >= {"trajectory_seed0.png", "trajectory_seed1.png"}
+    assert inspect.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_inspect_works_without_the_original_files(tmp_path, capsys):
+    """The layout, tree and config travel in the checkpoint: delete them and inspect still works."""
+    import shutil
+    from experiments import inspect
+    layout, tree = tmp_path / "room.toml", tmp_path / "room.json"
+    shutil.copy(DATA / "tiny_room.toml", layout)
+    tree.write_text((DATA / "tiny_room_tree.json").read_text().replace('"tiny_room"', '"room"'))
+    sweep = tiny_sweep(maps=(str(layout),), methods=("ldsc",), tree=str(tree), episodes=2)
+    sweep_mod.sweep_run(sweep, tmp_path / "out", progress=False)
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(tmp_path / "out" / "room" / "ldsc" / "checkpoints", moved)
+    layout.unlink(), tree.unlink()
+    assert inspect.main([str(moved)]) == 0
+    assert "map room" in capsys.readouterr().out
