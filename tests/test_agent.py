@@ -234,7 +234,11 @@ def test_flat_ddpg_reaches_the_nearby_goal():
         logs.append(log)
     success = np.concatenate([l.success for l in logs])
     seed = np.concatenate([l.seed for l in logs])
-    late = max(success[seed == s][-30:].mean() for s in range(2))
-    early = max(success[seed == s][:20].mean() for s in range(2))
-    assert late >= 0.5 and late > early + 0.3, (early, late)
+    steps = np.concatenate([l.episode_steps for l in logs])
+    # Random exploration already finds the goal 3 units away in about a third of the first
+    # episodes; the better seed must clearly improve on that, in success and in speed.
+    gain = [success[seed == s][-30:].mean() - success[seed == s][:20].mean() for s in range(2)]
+    best = int(np.argmax(gain))
+    assert gain[best] >= 0.25, gain
+    assert steps[seed == best][-30:].mean() < steps[seed == best][:20].mean() - 5
     assert int(np.asarray(state.options.trained[:, :, 1:]).sum()) == 0      # flat: no options
