@@ -204,3 +204,26 @@ def test_library_api(spec):
     tree = llm.make_tree(e_maze, "collect both keys", reply, None, "m")
     assert tree["tasks"][0]["plans"][1][0] == "retrieve key2 (green ball)"
     assert tree["subgoals"]["reach the goal"] == "goal"
+
+
+def test_generated_tree_trains(tmp_path, capsys):
+    """A tree made from an LLM reply drives LDSC training (a few hundred steps, 2 seeds)."""
+    import jax
+    import numpy as np
+    from pathlib import Path
+    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.learners.ddpg import DDPGConfig
+    from ldsc_jax.train import make_train
+
+    layout = Path(__file__).parent / "data" / "tiny_room.toml"
+    reply = tmp_path / "reply.txt"
+    reply.write_text('{"plans": [["reach the red ball"]]}')
+    out = tmp_path / "tree.json"
+    assert llm.main([str(layout), "--reply", str(reply), "--out", str(out)]) == 0, capsys.readouterr().err
+    config = LDSCConfig(map=str(layout), tree=str(out), replay_capacity=2000, smdp_capacity=200,
+                        ddpg=DDPGConfig(hidden=(32, 32)))
+    trainer = make_train(config, n_seeds=2, chunk_steps=150)
+    state, log = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0)))
+    assert trainer.tree.metadata["raw_reply"] == reply.read_text()
+    assert np.asarray(state.env_steps).tolist() == [150, 150] and len(log.seed) >= 2
+    assert np.all(log.subgoals_reached[log.success] == 1)
