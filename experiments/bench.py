@@ -1,6 +1,7 @@
 """Throughput benchmarks.
 
     python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
+    python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200]
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -96,6 +97,41 @@ def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
     return rows
 
 
+def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: int,
+                overrides: Sequence[str] = (), tree: str | None = None) -> list[dict]:
+    from experiments.train import apply_overrides
+    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.train import make_train
+
+    config = apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), overrides)
+    rows = []
+    for seeds in seed_counts:
+        trainer = make_train(config, seeds, chunk_steps=steps)
+        state = trainer.init(jax.random.PRNGKey(0))
+        t0 = time.perf_counter()
+        state, _ = trainer.train_chunk(state)
+        jax.block_until_ready(state.env_steps)
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        state, _ = trainer.train_chunk(state)
+        jax.block_until_ready(state.env_steps)
+        dt = time.perf_counter() - t0
+        env_fn, _, _ = env_programs(trainer.env, seeds, steps)
+        _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
+        stats = jax.devices()[0].memory_stats() or {}
+        row = dict(map=trainer.env.name, method=method, seeds=seeds, steps=steps,
+                   env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
+                   peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
+                   bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt, device=_device_name())
+        rows.append(row)
+        mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
+        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5}: {row['env_steps_per_s']:>10,.0f} env steps/s | "
+              f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
+              f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}", flush=True)
+        del state
+    return rows
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -105,7 +141,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_env.add_argument("--batch", default="256,1024", help="comma-separated batch sizes (default 256,1024)")
     p_env.add_argument("--steps", type=int, default=100, help="env steps per timed rollout (default 100)")
     p_env.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p_train = sub.add_parser("train", help="the full training loop against the bare environment")
+    p_train.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
+    p_train.add_argument("--method", default="ldsc", help="ldsc, dsc, ddpg or option_critic (default ldsc)")
+    p_train.add_argument("--seeds", default="1,8", help="comma-separated seed counts (default 1,8)")
+    p_train.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
+    p_train.add_argument("--tree", default=None, help="subgoal-tree JSON for LDSC (default: the map's shipped tree)")
+    p_train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
+    if args.what == "train":
+        return _main_train(args)
 
     try:
         batches = [int(b) for b in args.batch.split(",") if b]
@@ -123,6 +169,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     rows = bench_env(args.map, batches, args.steps)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+def _main_train(args) -> int:
+    from experiments.train import BadInput
+    import envs_mjx
+    try:
+        counts = [int(b) for b in args.seeds.split(",") if b]
+        if not counts or min(counts) < 1 or args.steps < 1:
+            raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer")
+        from experiments.train import apply_overrides
+        from ldsc_jax.agents.config import LDSCConfig
+        from ldsc_jax.agents.ldsc import load_env_tree
+        config = apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set)
+        if config.method == "ldsc":
+            load_env_tree(envs_mjx.make(config.map), config.tree)
+    except (BadInput, ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"device {_device_name()}, jax {jax.__version__}")
+    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -165,3 +165,17 @@ def test_inspect_works_without_the_original_files(tmp_path, capsys):
     layout.unlink(), tree.unlink()
     assert inspect.main([str(moved)]) == 0
     assert "map room" in capsys.readouterr().out
+
+
+def test_train_bench_reports_rates_and_rejects_bad_input(tmp_path, capsys):
+    from experiments import bench
+    args = ["train", "--map", str(DATA / "tiny_room.toml"), "--tree", str(DATA / "tiny_room_tree.json"),
+            "--seeds", "2", "--steps", "20", "--json", str(tmp_path / "b.json")] + sum((["--set", o] for o in SMALL), [])
+    assert bench.main(args) == 0
+    row = json.loads((tmp_path / "b.json").read_text())[0]
+    assert row["seeds"] == 2 and row["env_steps_per_s"] > 0 and row["bare_env_steps_per_s"] > row["env_steps_per_s"]
+    assert 0 < row["env_time_fraction"] < 1
+    assert bench.main(["train", "--seeds", "0"]) == 2
+    assert bench.main(["train", "--method", "ppo"]) == 2
+    assert bench.main(["train", "--map", str(DATA / "tiny_room.toml")]) == 2   # no shipped tree for it
+    assert capsys.readouterr().err.count("error:") == 3
