@@ -107,9 +107,10 @@ def tree_values(trainer, state, seed: int) -> list[str]:
         return [f"(method {trainer.config.method}: no subgoal tree; the only subgoal is the final goal)"]
     params = jax.tree.map(lambda x: x[seed], state.subgoal_dqn.params)
     names = env.subgoal_names
+    child_mask = tree.to_arrays().children
     lines = []
     for n, node in enumerate(tree.nodes):
-        children = [names[s] for s in range(len(names)) if tree.to_arrays().children[n, s]]
+        children = [names[s] for s in range(len(names)) if child_mask[n, s]]
         if not children:
             continue
         flags = np.array([name in node for name in names], np.float32)

@@ -152,7 +152,8 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     if bar is not None:
         bar.close()
     final = evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes)
-    ckpt.save(chunk, state, _meta(config, spec, chunk, wall)) if chunk not in ckpt.all_steps() else None
+    if chunk not in ckpt.all_steps():
+        ckpt.save(chunk, state, _meta(config, spec, chunk, wall))
     ckpt.close()
     summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, chunks=chunk,
                    env_steps_per_seed=int(np.asarray(state.env_steps)[0]),
