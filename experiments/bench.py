@@ -176,18 +176,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_train(args) -> int:
-    from experiments.train import BadInput
-    import envs_mjx
+    from experiments.train import BadInput, apply_overrides, validate_config
+    from ldsc_jax.agents.config import LDSCConfig
     try:
         counts = [int(b) for b in args.seeds.split(",") if b]
         if not counts or min(counts) < 1 or args.steps < 1:
             raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer")
-        from experiments.train import apply_overrides
-        from ldsc_jax.agents.config import LDSCConfig
-        from ldsc_jax.agents.ldsc import load_env_tree
-        config = apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set)
-        if config.method == "ldsc":
-            load_env_tree(envs_mjx.make(config.map), config.tree)
+        validate_config(apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set))
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -24,7 +24,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from experiments.train import BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, run
+from experiments.train import BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, run, validate_config
 
 METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 PAPER = {  # Table I of the paper: success rate %, time
@@ -83,8 +83,6 @@ def run_spec(sweep: SweepConfig, map_name: str) -> RunSpec:
 
 def validate(sweep: SweepConfig) -> None:
     """Every bad value fails here, before any compile or write."""
-    import envs_mjx
-    from ldsc_jax.agents.ldsc import load_env_tree
     if not sweep.maps or not sweep.methods:
         raise BadInput("--maps and --methods need at least one entry each")
     bad = [m for m in sweep.methods if m not in METHODS]
@@ -96,11 +94,8 @@ def validate(sweep: SweepConfig) -> None:
     if sweep.tree and len(sweep.maps) > 1:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
     for map_name in sweep.maps:
-        env = envs_mjx.make(map_name)
         for method in sweep.methods:
-            config = run_config(sweep, map_name, method)
-            if method == "ldsc":
-                load_env_tree(env, config.tree)
+            validate_config(run_config(sweep, map_name, method))
 
 
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True) -> list[dict[str, Any]]:

@@ -251,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    spec.eval_episodes) < 1:
                 raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
                                "--checkpoint-every must be positive")
-            _validate(config)
+            validate_config(config)
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -260,8 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _validate(config) -> None:
-    """Load the map and tree now so bad input fails before any compile or write."""
+def validate_config(config) -> None:
+    """Load the map (and LDSC's tree) now, so bad input fails before any compile or write."""
     import envs_mjx
     from ldsc_jax.agents.ldsc import load_env_tree
     env = envs_mjx.make(config.map, time_limit=config.time_limit)

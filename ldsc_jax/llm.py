@@ -50,9 +50,8 @@ class LLMError(ValueError):
 
 
 def spec_subgoals(spec: MapSpec) -> MapSubgoals:
-    """The map's subgoal vocabulary (as ``ldsc_jax.agents.ldsc.map_subgoals``, without physics)."""
-    return MapSubgoals(names=spec.subgoal_names, requires={o.name: o.requires for o in spec.objects},
-                       final=spec.objects[spec.final_index].name)
+    """The map's subgoal vocabulary, without building the physics."""
+    return MapSubgoals.from_spec(spec)
 
 
 def _xy(pos) -> str:

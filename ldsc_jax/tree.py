@@ -80,6 +80,12 @@ class MapSubgoals:
     requires: Mapping[str, tuple[str, ...]]
     final: str
 
+    @classmethod
+    def from_spec(cls, spec) -> "MapSubgoals":
+        """The vocabulary of a map (an ``envs_mjx.MapSpec``: its objects, in order)."""
+        return cls(names=tuple(o.name for o in spec.objects), requires={o.name: o.requires for o in spec.objects},
+                   final=next(o.name for o in spec.objects if o.final))
+
     def __post_init__(self):
         names = tuple(self.names)
         if not names or not all(isinstance(n, str) and n for n in names):

@@ -71,8 +71,7 @@ class LDSCState:
 
 def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
     """The map's subgoal vocabulary in the form the tree loader checks plans against."""
-    return MapSubgoals(names=env.subgoal_names, requires={o.name: o.requires for o in env.spec.objects},
-                       final=env.subgoal_names[env.final_index])
+    return MapSubgoals.from_spec(env.spec)
 
 
 def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
