@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -98,7 +99,8 @@ def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
 
 
 def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: int,
-                overrides: Sequence[str] = (), tree: str | None = None) -> list[dict]:
+                overrides: Sequence[str] = (), tree: str | None = None,
+                profile_dir: str | None = None, hlo_dir: str | None = None) -> list[dict]:
     from experiments.train import apply_overrides
     from ldsc_jax.agents.config import LDSCConfig
     from ldsc_jax.train import make_train
@@ -112,10 +114,18 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         state, _ = trainer.train_chunk(state)
         jax.block_until_ready(state.env_steps)
         compile_s = time.perf_counter() - t0
+        if hlo_dir:
+            os.makedirs(hlo_dir, exist_ok=True)
+            with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
+                f.write(trainer._chunk.lower(state).compile().as_text())
         t0 = time.perf_counter()
         state, _ = trainer.train_chunk(state)
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0
+        if profile_dir:
+            with jax.profiler.trace(os.path.join(profile_dir, f"{method}_{seeds}")):
+                state, _ = trainer.train_chunk(state)
+                jax.block_until_ready(state.env_steps)
         env_fn, _, _ = env_programs(trainer.env, seeds, steps)
         _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
         stats = jax.devices()[0].memory_stats() or {}
@@ -149,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--tree", default=None, help="subgoal-tree JSON for LDSC (default: the map's shipped tree)")
     p_train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
+    p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
     args = parser.parse_args(argv)
     if args.what == "train":
         return _main_train(args)
@@ -187,7 +199,7 @@ def _main_train(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"device {_device_name()}, jax {jax.__version__}")
-    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree)
+    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree, args.profile, args.hlo)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

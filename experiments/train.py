@@ -73,7 +73,35 @@ def _replace_path(obj, parts: list[str], value, item: str):
         if not dataclasses.is_dataclass(child):
             raise BadInput(f"--set {item!r}: {parts[0]!r} is not a config section")
         value = _replace_path(child, parts[1:], value, item)
+    else:
+        value = _coerce(getattr(obj, parts[0]), value, item)
     return dataclasses.replace(obj, **{parts[0]: value})
+
+
+def _coerce(current, value, item: str):
+    """`value` in the type of the field's default (`current`), or BadInput saying what is expected."""
+    if current is None or dataclasses.is_dataclass(current):
+        return value
+    if isinstance(current, tuple):
+        if isinstance(value, str):
+            value = tuple(json.loads(v) if v.strip().lstrip("-").replace(".", "", 1).isdigit() else v.strip()
+                          for v in value.strip("()[]").split(",") if v.strip())
+        if not isinstance(value, tuple) or not all(_same_kind(current[0] if current else v, v) for v in value):
+            kind = type(current[0]).__name__ if current else "value"
+            raise BadInput(f"--set {item!r}: expected a list of {kind}s, e.g. [{', '.join(map(str, current))}]")
+        return value
+    if not _same_kind(current, value):
+        name = type(current).__name__
+        raise BadInput(f"--set {item!r}: expected {'an' if name[0] in 'aeiou' else 'a'} {name}, e.g. {current!r}")
+    return float(value) if isinstance(current, float) else value
+
+
+def _same_kind(current, value) -> bool:
+    if isinstance(current, bool) or isinstance(value, bool):
+        return isinstance(current, bool) and isinstance(value, bool)
+    if isinstance(current, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(current))
 
 
 @dataclasses.dataclass(frozen=True)
