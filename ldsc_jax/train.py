@@ -35,6 +35,7 @@ class EpisodeLog:
     subgoals_reached: np.ndarray
     options_in_use: np.ndarray
     option_executions: np.ndarray
+    task: np.ndarray           # index of the episode's task in the tree file (0 with one task)
 
     def rows(self) -> list[dict[str, Any]]:
         fields = [f.name for f in dataclasses.fields(self)]
@@ -89,13 +90,22 @@ class Trainer:
         return EpisodeLog(seed=s, episode=ep_index, env_steps=start_steps[s] + t + 1,
                           episode_return=pick(info.episode_return), success=pick(info.success),
                           episode_steps=pick(info.episode_steps), subgoals_reached=pick(info.subgoals_reached),
-                          options_in_use=pick(info.options_in_use), option_executions=pick(info.option_executions))
+                          options_in_use=pick(info.options_in_use), option_executions=pick(info.option_executions),
+                          task=pick(info.task))
 
-    def _evaluate_impl(self, state: LDSCState, key: jax.Array):
+    @property
+    def n_tasks(self) -> int:
+        return self.agent.T
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        return self.tree.instructions if self.tree is not None else ("reach the goal",)
+
+    def _evaluate_impl(self, state: LDSCState, key: jax.Array, task: jax.Array):
         agent, T = self.agent, self.env.time_limit
 
         def one(s: LDSCState, k):
-            s = agent.begin_episode(s, k)
+            s = agent.begin_episode(s, k, task)
 
             def body(carry, _):
                 s, done, out = carry
@@ -113,10 +123,12 @@ class Trainer:
         keys = jax.vmap(lambda k: jax.random.fold_in(k, tag))(state.key)
         return jax.vmap(one)(state, keys)
 
-    def evaluate(self, state: LDSCState, key: jax.Array | None = None) -> dict[str, np.ndarray]:
-        """One greedy, noise-free episode per seed: success, steps, return (and the path)."""
+    def evaluate(self, state: LDSCState, key: jax.Array | None = None, task: int = 0) -> dict[str, np.ndarray]:
+        """One greedy, noise-free episode of `task` per seed: success, steps, return (and the path)."""
+        if not 0 <= task < self.n_tasks:
+            raise ValueError(f"task {task} out of range: the tree has {self.n_tasks} task(s)")
         key = jax.random.PRNGKey(12345) if key is None else key
-        out, (xy, option, subgoal) = jax.device_get(self._evaluate(state, key))
+        out, (xy, option, subgoal) = jax.device_get(self._evaluate(state, key, jnp.int32(task)))
         return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached,
                     xy=xy, option=option, subgoal=subgoal)

@@ -35,7 +35,7 @@ def tree_of(name):
 def test_subgoal_mask_follows_tree_nodes_and_falls_back_off_tree():
     env, tree = tree_of("tunnel")   # subgoals: checkpoint, key1, key2, goal
     agent = LDSC(LDSCConfig(map="tunnel"), env, tree)
-    m = lambda *flags: np.asarray(agent.subgoal_mask(jnp.array(flags, bool))).tolist()
+    m = lambda *flags: np.asarray(agent.subgoal_mask(jnp.array(flags, bool), 0)).tolist()
     assert m(0, 0, 0, 0) == [True, False, False, False]             # root -> checkpoint
     assert m(1, 0, 0, 0) == [False, True, True, False]              # key1 or key2
     assert m(1, 1, 0, 0) == [False, False, True, True]              # key2 or goal
@@ -45,7 +45,7 @@ def test_subgoal_mask_follows_tree_nodes_and_falls_back_off_tree():
     assert m(0, 1, 0, 0) == [True, False, False, False]
     env, tree = tree_of("e_maze")
     agent = LDSC(LDSCConfig(map="e_maze"), env, tree)
-    assert np.asarray(agent.subgoal_mask(jnp.array([0, 0, 0], bool))).tolist() == [True, True, False]
+    assert np.asarray(agent.subgoal_mask(jnp.array([0, 0, 0], bool), 0)).tolist() == [True, True, False]
 
 
 def _table_with_goal_option(center=(3.0, 0.0)):
@@ -150,7 +150,7 @@ def test_ldsc_learns_the_tiny_room_end_to_end(tiny_run):
     assert int(t.executions[best, 0, 1]) > 0 and int(t.successes[best, 0, 1]) > 0
     from ldsc_jax.classifiers import predict
     clf = jax.tree.map(lambda x: x[best, 0, 1], t.classifier)
-    assert bool(predict(clf, jnp.array([3.0, 0.0])))                     # near the goal: inside
+    assert bool(predict(clf, jnp.array([2.0, 0.0])))        # one unit before the goal: inside (positives are approaches)
     # Metrics are consistent: returns are -(steps - 1) on success and -steps otherwise.
     ret = np.concatenate([l.episode_return for l in logs])
     np.testing.assert_array_equal(ret, np.where(success, -(steps - 1), -steps))
@@ -217,7 +217,7 @@ def test_dsc_and_ddpg_pursue_only_the_final_goal():
     env = envs_mjx.make("point_maze")
     dsc = LDSC(LDSCConfig(method="dsc"), env, None)
     for flags in ([0, 0, 0], [1, 0, 0], [1, 1, 0]):
-        assert np.asarray(dsc.subgoal_mask(jnp.array(flags, bool))).tolist() == [False, False, True]
+        assert np.asarray(dsc.subgoal_mask(jnp.array(flags, bool), 0)).tolist() == [False, False, True]
     assert dsc.O == 5 and dsc.tree_subgoals.tolist() == [False, False, True]
     ddpg = LDSC(LDSCConfig(method="ddpg"), env, None)
     assert ddpg.O == 1

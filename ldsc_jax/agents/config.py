@@ -11,6 +11,7 @@ from ldsc_jax.learners.dqn import DQNConfig
 
 
 METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
+TASK_SCHEDULES = ("uniform", "round_robin", "curriculum")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +38,10 @@ class LDSCConfig:
     replay_capacity: int = 100_000   # env transitions per seed, shared by all option learners (relabelled)
     smdp_capacity: int = 10_000      # SMDP transitions per seed for each DQN
     gamma: float = 0.99
+    # Several tasks (instructions) in one tree file: which task each episode trains on.
+    task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
+    curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this
+    follow_plan: bool | None = None  # success needs one of the task's plans followed; None: only with several tasks
     ddpg: DDPGConfig = DDPGConfig()
     option_dqn: DQNConfig = DQNConfig()
     subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=2_000)  # subgoal decisions are ~100x rarer
@@ -56,6 +61,13 @@ class LDSCConfig:
                              f"positive_window ({self.positive_window})")
         if not 0.0 < self.chain_coverage <= 1.0:
             raise ValueError(f"LDSCConfig.chain_coverage must be in (0, 1], got {self.chain_coverage!r}")
+        if self.task_schedule not in TASK_SCHEDULES:
+            raise ValueError(f"LDSCConfig.task_schedule must be one of {', '.join(TASK_SCHEDULES)}, "
+                             f"got {self.task_schedule!r}")
+        if not 0.0 < self.curriculum_threshold <= 1.0:
+            raise ValueError(f"LDSCConfig.curriculum_threshold must be in (0, 1], got {self.curriculum_threshold!r}")
+        if self.follow_plan not in (None, True, False):
+            raise ValueError(f"LDSCConfig.follow_plan must be true, false or null, got {self.follow_plan!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"LDSCConfig.gamma must be in (0, 1], got {self.gamma!r}")
         if self.replay_capacity < self.ddpg.batch_size:

@@ -49,6 +49,8 @@ class Control:
     window_n: jax.Array      # positions written this episode
     ep_return: jax.Array
     ep_option_execs: jax.Array
+    task: jax.Array          # int32: the instruction this episode follows
+    on_plan: jax.Array       # bool: every subgoal reached so far was a step of one of the task's plans
 
 
 @struct.dataclass
@@ -67,6 +69,8 @@ class LDSCState:
     key: jax.Array
     env_steps: jax.Array            # int32
     episodes: jax.Array             # int32
+    task_success_ema: jax.Array     # [T] success rate of each task, exponential average (rate 0.1)
+    task_stage: jax.Array           # int32: curriculum schedule, tasks 0..stage are being trained
 
 
 def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
@@ -86,6 +90,10 @@ class LDSC:
     final goal (no LLM tree; the subgoal flags stay in the observation), so one skill chain
     grows backwards from it; `method="ddpg"` has only the final goal's global option, i.e.
     one DDPG learner acting every step on the task reward.
+
+    A tree with several tasks trains them all at once: each episode draws its task
+    (`config.task_schedule`), the subgoal DQN sees the task (one-hot) and only that task's
+    tree edges, and options, being per subgoal, are shared by every task.
     """
 
     def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None):
@@ -94,16 +102,24 @@ class LDSC:
         self.O = 1 if config.method == "ddpg" else 1 + config.max_options
         if config.method == "ldsc":
             arrays: TreeArrays = tree.to_arrays()
-            self.children = jnp.asarray(arrays.children)
+            self.T = len(tree.tasks)
+            self.task_children = jnp.asarray(arrays.task_children)
+            self.task_nodes = jnp.asarray(arrays.task_nodes)
             self.node_of_mask = jnp.asarray(arrays.node_of_mask)
             self.tree_subgoals = np.asarray(arrays.children).any(axis=0)
             self.tracked = jnp.ones(self.S, bool)
         else:  # one subgoal: the final goal, from every node
             final = np.eye(self.S, dtype=bool)[env.final_index]
-            self.children = jnp.asarray(np.stack([final, np.zeros_like(final)]))   # root -> final -> (end)
+            self.T = 1
+            self.task_children = jnp.asarray(np.stack([final, np.zeros_like(final)])[None])  # root -> final -> (end)
+            self.task_nodes = jnp.ones((1, 2), bool)
             self.node_of_mask = jnp.asarray((np.arange(2 ** self.S) >> env.final_index) & 1, jnp.int32)
             self.tree_subgoals = final
             self.tracked = jnp.asarray(final)
+        self.follow_plan = config.method == "ldsc" and (self.T > 1 if config.follow_plan is None else config.follow_plan)
+        self.task_input = self.T if self.T > 1 else 0   # the subgoal DQN's task one-hot (none for one task)
+        # Ending the episode off the task's plans is worth as much as never ending it.
+        self.off_plan_reward = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
         self.requires = jnp.asarray(env.requires)
         self.bits = jnp.asarray(1 << np.arange(self.S), jnp.int32)
         self.obs_size = env.observation_size
@@ -111,7 +127,7 @@ class LDSC:
     # ----------------------------------------------------------------- init
     def init(self, key: jax.Array) -> LDSCState:
         c, S, O = self.config, self.S, self.O
-        k_env, k_learn, k_opt, k_sg, key = jax.random.split(key, 5)
+        k_env, k_learn, k_opt, k_sg, k_task, key = jax.random.split(key, 6)
         learners = jax.vmap(lambda k: ddpg.init(k, c.ddpg, self.obs_size, self.env.action_size))(
             jax.random.split(k_learn, S * O))
         learners = jax.tree.map(lambda x: x.reshape((S, O) + x.shape[1:]), learners)
@@ -119,42 +135,66 @@ class LDSC:
         smdp_opt = SMDPTransition(obs=jnp.zeros(self.obs_size + S), action=jnp.int32(0), reward=jnp.float32(0),
                                   discount=jnp.float32(0), next_obs=jnp.zeros(self.obs_size + S),
                                   next_mask=jnp.zeros(O, bool))
-        smdp_sg = SMDPTransition(obs=obs0, action=jnp.int32(0), reward=jnp.float32(0), discount=jnp.float32(0),
-                                 next_obs=obs0, next_mask=jnp.zeros(S, bool))
+        sg0 = jnp.zeros(self.obs_size + self.task_input)
+        smdp_sg = SMDPTransition(obs=sg0, action=jnp.int32(0), reward=jnp.float32(0), discount=jnp.float32(0),
+                                 next_obs=sg0, next_mask=jnp.zeros(S, bool))
         env_state = self.env.reset(k_env)
+        stage = jnp.int32(0)
         return LDSCState(
-            env=env_state, control=self._fresh_control(env_state.obs),
+            env=env_state, control=self._fresh_control(env_state.obs, self._draw_task(k_task, jnp.int32(0), stage)),
             learners=learners,
             option_dqn=dqn.init(k_opt, c.option_dqn, self.obs_size + S, O),
-            subgoal_dqn=dqn.init(k_sg, c.subgoal_dqn, self.obs_size, S),
+            subgoal_dqn=dqn.init(k_sg, c.subgoal_dqn, self.obs_size + self.task_input, S),
             replay=replay.init(c.replay_capacity, EnvTransition(obs0, jnp.zeros(2), obs0)),
             option_replay=replay.init(c.smdp_capacity, smdp_opt),
             subgoal_replay=replay.init(c.smdp_capacity, smdp_sg),
             options=opt.init_table(S, O, c.example_capacity, c.start_memory, self.tree_subgoals),
-            key=key, env_steps=jnp.int32(0), episodes=jnp.int32(0))
+            key=key, env_steps=jnp.int32(0), episodes=jnp.int32(0),
+            task_success_ema=jnp.zeros(self.T), task_stage=stage)
 
-    def _fresh_control(self, obs: jax.Array) -> Control:
+    def _fresh_control(self, obs: jax.Array, task: jax.Array) -> Control:
         W = self.config.positive_window
         f0, i0 = jnp.float32(0), jnp.int32(0)
         return Control(subgoal=jnp.int32(-1), option=jnp.int32(-1), sg_obs=obs, sg_return=f0, sg_steps=i0,
                        opt_obs=obs, opt_return=f0, opt_steps=i0, window_xy=jnp.zeros((W, 2)), window_n=i0,
-                       ep_return=f0, ep_option_execs=i0)
+                       ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32), on_plan=jnp.bool_(True))
 
-    def begin_episode(self, state: LDSCState, key: jax.Array) -> LDSCState:
-        """The state with a fresh episode (env reset, no active subgoal or option)."""
+    def _draw_task(self, key: jax.Array, episode: jax.Array, stage: jax.Array) -> jax.Array:
+        """The task of episode number `episode` under the configured schedule."""
+        if self.T == 1:
+            return jnp.int32(0)
+        schedule = self.config.task_schedule
+        if schedule == "round_robin":
+            return (episode % self.T).astype(jnp.int32)
+        high = stage + 1 if schedule == "curriculum" else self.T
+        return jax.random.randint(key, (), 0, high, dtype=jnp.int32)
+
+    def begin_episode(self, state: LDSCState, key: jax.Array, task: jax.Array | None = None) -> LDSCState:
+        """The state with a fresh episode (env reset, no active subgoal or option) of `task`
+        (default: drawn by the schedule)."""
         env_state = self.env.reset(key)
-        return state.replace(env=env_state, control=self._fresh_control(env_state.obs), key=key)
+        if task is None:
+            task = self._draw_task(jax.random.fold_in(key, 1), state.episodes, state.task_stage)
+        return state.replace(env=env_state, control=self._fresh_control(env_state.obs, task), key=key)
 
     def pending_structural(self, state: LDSCState) -> jax.Array:
         """Whether `structural_update` has work (some classifier asked for a fit)."""
         return jnp.any(state.options.needs_fit)
 
     # -------------------------------------------------------------- helpers
-    def subgoal_mask(self, achieved: jax.Array) -> jax.Array:
-        """Children of the tree node of `achieved`; off the tree, the map's reachable subgoals."""
-        node = self.node_of_mask[jnp.sum(jnp.where(achieved, self.bits, 0))]
+    def node_of(self, achieved: jax.Array) -> jax.Array:
+        """The tree node whose achieved set is `achieved`, or -1."""
+        return self.node_of_mask[jnp.sum(jnp.where(achieved, self.bits, 0))]
+
+    def subgoal_mask(self, achieved: jax.Array, task: jax.Array) -> jax.Array:
+        """The task's next subgoals at the node of `achieved`; off its plans, the map's reachable subgoals."""
+        node = self.node_of(achieved)
         ready = ~jnp.any(self.requires & ~achieved[None, :], axis=-1) & ~achieved
-        return jnp.where(node >= 0, self.children[jnp.maximum(node, 0)], ready)
+        on_tree = (node >= 0) & self.task_nodes[task, jnp.maximum(node, 0)]
+        return jnp.where(on_tree, self.task_children[task, jnp.maximum(node, 0)], ready)
+
+    def subgoal_input(self, obs: jax.Array, task: jax.Array) -> jax.Array:
+        return jnp.concatenate([obs, jax.nn.one_hot(task, self.T)]) if self.task_input else obs
 
     def option_input(self, obs: jax.Array, g: jax.Array) -> jax.Array:
         return jnp.concatenate([obs, jax.nn.one_hot(g, self.S)])
@@ -173,13 +213,14 @@ class LDSC:
         """One env step of one seed: decide (if needed), act, learn, and bookkeep."""
         c, env, S = self.config, self.env, self.S
         ctl, table = state.control, state.options
-        key, k_sg, k_opt, k_act, k_b1, k_b2, k_b3, k_b4, k_reset = jax.random.split(state.key, 9)
+        key, k_sg, k_opt, k_act, k_b1, k_b2, k_b3, k_b4, k_reset, k_task = jax.random.split(state.key, 10)
         obs, xy, flags = state.env.obs, state.env.obs[:2], state.env.achieved
+        task = ctl.task
 
         # Subgoal level: choose among the tree node's children when no subgoal is active.
         need_sg = ctl.subgoal < 0
-        sg_mask = self.subgoal_mask(flags)
-        g_new = self._choose(dqn.q_values(state.subgoal_dqn.params, obs), sg_mask,
+        sg_mask = self.subgoal_mask(flags, task)
+        g_new = self._choose(dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, task)), sg_mask,
                              dqn.epsilon(state.subgoal_dqn, c.subgoal_dqn), k_sg, explore)
         g = jnp.where(need_sg, g_new, ctl.subgoal)
         subgoal_dqn = state.subgoal_dqn.replace(n_decisions=state.subgoal_dqn.n_decisions + need_sg)
@@ -224,11 +265,21 @@ class LDSC:
         opt_end = reached | timed_out | progressed | env_next.done
         sg_end = progressed | env_next.done
 
+        newly = next_flags & ~flags
+        node = self.node_of(flags)
+        along_edge = ((jnp.sum(newly) == 1) & (node >= 0)
+                      & self.task_children[task, jnp.maximum(node, 0), jnp.argmax(newly)])
+        on_plan = ctl.on_plan & (~jnp.any(newly) | along_edge)
+        success = env_next.terminated & on_plan if self.follow_plan else env_next.terminated
+        task_reward = env_next.reward
+        if self.follow_plan:
+            task_reward = jnp.where(env_next.terminated & ~on_plan, self.off_plan_reward, task_reward)
+
         gamma = c.gamma
         option_reward = jnp.where(g_done, 0.0, -1.0)
         opt_return = opt_return + gamma ** (opt_steps - 1).astype(jnp.float32) * option_reward
         sg_steps = sg_steps + 1
-        sg_return = sg_return + gamma ** (sg_steps - 1).astype(jnp.float32) * env_next.reward
+        sg_return = sg_return + gamma ** (sg_steps - 1).astype(jnp.float32) * task_reward
 
         if learn:
             # Shared replay of env transitions; every option relabels it with its own reward.
@@ -249,9 +300,10 @@ class LDSC:
                                        w * opt_end * replay.can_sample(option_replay, c.option_dqn.batch_size))
 
             # Subgoal DQN: SMDP transition whenever the node of the tree changes or the episode ends (eq. 6).
-            sg_tr = SMDPTransition(obs=sg_obs, action=g, reward=sg_return,
+            sg_tr = SMDPTransition(obs=self.subgoal_input(sg_obs, task), action=g, reward=sg_return,
                                    discount=jnp.where(env_next.terminated, 0.0, gamma ** sg_steps.astype(jnp.float32)),
-                                   next_obs=next_obs, next_mask=self.subgoal_mask(next_flags))
+                                   next_obs=self.subgoal_input(next_obs, task),
+                                   next_mask=self.subgoal_mask(next_flags, task))
             subgoal_replay = replay.add(state.subgoal_replay, sg_tr, sg_end)
             batch, w = replay.sample(subgoal_replay, k_b4, c.subgoal_dqn.batch_size)
             subgoal_dqn, _ = dqn.update(subgoal_dqn, c.subgoal_dqn, batch,
@@ -265,10 +317,17 @@ class LDSC:
         ep_return = ctl.ep_return + env_next.reward
         ep_execs = ctl.ep_option_execs + opt_end
         done = env_next.done
-        info = StepInfo(episode_done=done, episode_return=ep_return, success=env_next.terminated,
+        info = StepInfo(episode_done=done, episode_return=ep_return, success=success,
                         episode_steps=env_next.steps, subgoals_reached=jnp.sum(next_flags),
                         options_in_use=jnp.sum(table.trained[:, 1:]), option_executions=ep_execs,
-                        subgoal=g, option=o, xy=next_xy)
+                        subgoal=g, option=o, xy=next_xy, task=task)
+
+        # Task schedule: per-task success averages, the curriculum stage, the next episode's task.
+        ema = state.task_success_ema
+        ema = ema.at[task].add(jnp.where(done, 0.1 * (success - ema[task]), 0.0))
+        mastered = ema[jnp.minimum(state.task_stage, self.T - 1)] >= c.curriculum_threshold
+        stage = jnp.minimum(state.task_stage + mastered, self.T - 1).astype(jnp.int32)
+        next_task = self._draw_task(k_task, state.episodes + 1, stage)
 
         # Episode end: reset the env and the control state; clear the per-episode hit latches.
         fresh_env = env.reset(k_reset)
@@ -276,13 +335,14 @@ class LDSC:
         cont = Control(subgoal=jnp.where(sg_end, -1, g), option=jnp.where(opt_end, -1, o), sg_obs=sg_obs,
                        sg_return=sg_return, sg_steps=sg_steps, opt_obs=opt_obs, opt_return=opt_return,
                        opt_steps=opt_steps, window_xy=window_xy, window_n=window_n, ep_return=ep_return,
-                       ep_option_execs=ep_execs)
-        control = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._fresh_control(env_after.obs), cont)
+                       ep_option_execs=ep_execs, task=task, on_plan=on_plan)
+        control = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._fresh_control(env_after.obs, next_task), cont)
         table = table.replace(hit_latch=table.hit_latch & ~done)
         new_state = state.replace(env=env_after, control=control, learners=learners, option_dqn=option_dqn,
                                   subgoal_dqn=subgoal_dqn, replay=buf, option_replay=option_replay,
                                   subgoal_replay=subgoal_replay, options=table, key=key,
-                                  env_steps=state.env_steps + 1, episodes=state.episodes + done)
+                                  env_steps=state.env_steps + 1, episodes=state.episodes + done,
+                                  task_success_ema=ema, task_stage=stage)
         return new_state, info
 
     def _update_learner(self, learners, table, buf, g, o, key, weight):

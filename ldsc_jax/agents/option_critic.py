@@ -200,6 +200,7 @@ class OptionCritic:
 
     def __init__(self, config: OptionCriticConfig, env: PointMazeEnv):
         self.config, self.env = config, env
+        self.T = 1   # one task: Option-Critic has no subgoal tree
         self.O, self.A, self.obs_size = config.n_options, env.action_size, env.observation_size
         self.net = OptionNetwork(self.O, self.A, tuple(config.hidden), config.log_std_min, config.log_std_max)
         self.critic = IntraOptionCritic(self.O, tuple(config.critic_hidden))
@@ -227,7 +228,7 @@ class OptionCritic:
                        metrics={m: jnp.float32(0) for m in METRICS},
                        key=key, env_steps=jnp.int32(0), episodes=jnp.int32(0))
 
-    def begin_episode(self, state: OCState, key: jax.Array) -> OCState:
+    def begin_episode(self, state: OCState, key: jax.Array, task: jax.Array | None = None) -> OCState:
         """The state with a fresh episode (env reset, no running option)."""
         return state.replace(env=self.env.reset(key), option=jnp.int32(-1), ep_return=jnp.float32(0),
                              ep_option_execs=jnp.int32(0), key=key)
@@ -365,7 +366,7 @@ class OptionCritic:
         ep_return = state.ep_return + env_next.reward
         ep_execs = state.ep_option_execs + start
         done = env_next.done
-        info = StepInfo(episode_done=done, episode_return=ep_return, success=env_next.terminated,
+        info = StepInfo(episode_done=done, episode_return=ep_return, success=env_next.terminated, task=jnp.int32(0),
                         episode_steps=env_next.steps, subgoals_reached=jnp.sum(env_next.achieved),
                         options_in_use=jnp.int32(self.O), option_executions=ep_execs,
                         subgoal=jnp.int32(0), option=o, xy=env_next.obs[:2])

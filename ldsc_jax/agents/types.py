@@ -18,3 +18,4 @@ class StepInfo:
     subgoal: jax.Array
     option: jax.Array
     xy: jax.Array
+    task: jax.Array
