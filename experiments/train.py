@@ -116,6 +116,7 @@ class RunSpec:
     eval_episodes: int = 5        # greedy episodes per seed in each evaluation
     checkpoint_every: int = 5     # chunks between checkpoints
     base_seed: int = 0
+    init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
 
 
 def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
@@ -126,12 +127,18 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     from ldsc_jax.checkpoint import Checkpoints
     from ldsc_jax.train import make_train
 
-    out.mkdir(parents=True, exist_ok=True)
     trainer = make_train(config, spec.seeds, spec.chunk_steps)
-    ckpt = Checkpoints(out / "checkpoints")
     state = trainer.init(jax.random.PRNGKey(spec.base_seed))
+    resuming = resume and (out / "checkpoints").is_dir() and Checkpoints(out / "checkpoints").latest_step() is not None
+    transfer = None
+    if spec.init_from and not resuming:   # before any write: a checkpoint that does not fit changes nothing
+        state, transfer = init_from(trainer, state, Path(spec.init_from))
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = Checkpoints(out / "checkpoints")
     chunk, wall = 0, 0.0
-    if resume and ckpt.latest_step() is not None:
+    if transfer is not None:
+        (out / "transfer.json").write_text(json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
+    if resuming:
         state, meta = ckpt.restore(state)
         chunk, wall = meta["chunk"], meta["wall_s"]
         _truncate_jsonl(out / "episodes.jsonl", chunk)
@@ -193,15 +200,34 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     return summary
 
 
+def init_from(trainer, state, path: Path):
+    """`state` with the options of the run checkpointed at `path` (see ldsc_jax.transfer)."""
+    from experiments.inspect import load
+    from ldsc_jax.transfer import TransferError, transfer_options
+    try:
+        old_trainer, old_state, _ = load(path)
+        return transfer_options(trainer, state, old_trainer, old_state)
+    except (TransferError, FileNotFoundError) as err:
+        raise BadInput(f"--init-from {path}: {err}") from None
+
+
 def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:
-    """Greedy evaluation: per seed, the success rate and mean steps over `n_episodes`."""
+    """Greedy evaluation: per seed, the success rate, mean steps and return over `n_episodes`
+    of every task; with several tasks also `by_task`, the same per task (overall = task mean)."""
     import jax
-    succ, steps, ret = [], [], []
-    for i in range(n_episodes):
-        ev = trainer.evaluate(state, jax.random.fold_in(key, i))
-        succ.append(ev["success"]), steps.append(ev["steps"]), ret.append(ev["episode_return"])
-    succ, steps, ret = np.array(succ), np.array(steps), np.array(ret)
-    return dict(success_rate=succ.mean(0).tolist(), steps=steps.mean(0).tolist(), episode_return=ret.mean(0).tolist())
+    per_task = []
+    for task in range(trainer.n_tasks):
+        task_key = key if trainer.n_tasks == 1 else jax.random.fold_in(key, task)
+        succ, steps, ret = [], [], []
+        for i in range(n_episodes):
+            ev = trainer.evaluate(state, jax.random.fold_in(task_key, i), task=task)
+            succ.append(ev["success"]), steps.append(ev["steps"]), ret.append(ev["episode_return"])
+        per_task.append(dict(success_rate=np.mean(succ, 0), steps=np.mean(steps, 0), episode_return=np.mean(ret, 0)))
+    out = {k: np.mean([t[k] for t in per_task], 0).tolist() for k in per_task[0]}
+    if trainer.n_tasks > 1:
+        out["by_task"] = [dict(task=i, instruction=name, **{k: v.tolist() for k, v in t.items()})
+                          for i, (name, t) in enumerate(zip(trainer.task_names, per_task))]
+    return out
 
 
 def _meta(config, spec, chunk, wall) -> dict[str, Any]:
@@ -256,6 +282,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="override an LDSCConfig field, e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
+                   "of a previous run's checkpoint (its --out directory)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -274,18 +302,33 @@ def main(argv: Sequence[str] | None = None) -> int:
             spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
                            chunk_steps=args.chunk_steps, eval_every=args.eval_every,
                            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                           base_seed=args.seed)
+                           base_seed=args.seed, init_from=args.init_from)
             if min(spec.seeds, spec.episodes, spec.chunk_steps, spec.eval_every, spec.checkpoint_every,
                    spec.eval_episodes) < 1:
                 raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
                                "--checkpoint-every must be positive")
             validate_config(config)
+            if spec.init_from:
+                check_checkpoint(Path(spec.init_from), "--init-from")
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress)
+    try:
+        summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress)
+    except BadInput as err:   # --init-from a run whose options do not fit: raised before any write
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(json.dumps({k: summary[k] for k in ("map", "seeds", "env_steps_per_seed", "train_wall_s", "final_eval")}))
     return 0
+
+
+def check_checkpoint(path: Path, flag: str) -> None:
+    """A run directory (or checkpoints/ folder) holding at least one checkpoint, or BadInput."""
+    directory = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    steps = [p for p in directory.iterdir() if p.name.isdigit()] if directory.is_dir() else []
+    if not steps:
+        raise BadInput(f"{flag} {path}: no checkpoint found; give the --out directory of a finished or "
+                       "interrupted run (it holds checkpoints/)")
 
 
 def validate_config(config) -> None:

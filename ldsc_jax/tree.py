@@ -17,7 +17,7 @@ optional and free-form; every other key is required.
 
 A file may hold several tasks (instructions), each with its own plans; they share one
 node set (so options, which belong to subgoals, are shared by every task), and
-``TreeArrays.task_children`` keeps each task's own edges for the task-conditioned agent.
+``TreeArrays.task_plans`` keeps each task's own plans for the task-conditioned agent.
 
 A node of the tree is a state of progress: the *set* of predicates achieved so
 far. The root is the empty set. Every prefix of every plan is a node and the
@@ -147,8 +147,7 @@ class TreeArrays(NamedTuple):
     is_final: np.ndarray  # [N] bool
     node_valid: np.ndarray  # [N] bool: False on padding rows
     n_nodes: np.ndarray  # [] int32: number of real nodes
-    task_children: np.ndarray  # [T, N, S] bool: the edges of task t's own plans
-    task_nodes: np.ndarray  # [T, N] bool: node n lies on one of task t's plans
+    task_plans: np.ndarray  # [T, P, L] int32: predicate index of step l of plan p of task t, -1 padding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,18 +220,13 @@ class SubgoalTree:
         is_final = np.zeros(cap, bool)
         is_final[list(self.final_nodes)] = True
         node_valid = np.arange(cap) < n
-        task_children = np.zeros((len(self.tasks), cap, n_sub), bool)
-        task_nodes = np.zeros((len(self.tasks), cap), bool)
+        n_plans = max(len(t.plans) for t in self.tasks)
+        task_plans = np.full((len(self.tasks), n_plans, n_sub), -1, np.int32)
         for t, task in enumerate(self.tasks):
-            for plan in task.plans:
-                achieved: frozenset[str] = frozenset()
-                task_nodes[t, 0] = True
-                for subgoal in plan:
-                    task_children[t, self.nodes.index(achieved), names.index(subgoal)] = True
-                    achieved = achieved | {subgoal}
-                    task_nodes[t, self.nodes.index(achieved)] = True
+            for p, plan in enumerate(task.plans):
+                task_plans[t, p, :len(plan)] = [names.index(step) for step in plan]
         return TreeArrays(node_achieved, child_node >= 0, child_node, node_of_mask,
-                          is_final, node_valid, np.int32(n), task_children, task_nodes)
+                          is_final, node_valid, np.int32(n), task_plans)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object this tree was parsed from (phrases as written)."""

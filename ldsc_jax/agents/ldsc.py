@@ -1,7 +1,7 @@
 """The LDSC agent as pure functions over one seed's state (vmapped over seeds by the trainer).
 
-Three levels (paper Sec. IV): a subgoal DQN chooses among the children of the current node
-of the LLM's subgoal tree (eq. 5-6); an option DQN chooses among the options of that
+Three levels (paper Sec. IV): a subgoal DQN chooses among the next steps of the LLM's plans
+that the episode still follows, i.e. the children of its node of the subgoal tree (eq. 5-6); an option DQN chooses among the options of that
 subgoal available here (eq. 7-10); the chosen option's DDPG policy acts. Skill chaining
 per subgoal grows the option table (see `options.py`); the rare structural work (fitting
 classifiers, creating options) runs in `structural_update`, between training chunks.
@@ -50,7 +50,7 @@ class Control:
     ep_return: jax.Array
     ep_option_execs: jax.Array
     task: jax.Array          # int32: the instruction this episode follows
-    on_plan: jax.Array       # bool: every subgoal reached so far was a step of one of the task's plans
+    plan_pos: jax.Array      # [P] int32: next step of each of the task's plans; -1: broken (out of order) or absent
 
 
 @struct.dataclass
@@ -102,26 +102,24 @@ class LDSC:
         self.O = 1 if config.method == "ddpg" else 1 + config.max_options
         if config.method == "ldsc":
             arrays: TreeArrays = tree.to_arrays()
-            self.T = len(tree.tasks)
-            self.task_children = jnp.asarray(arrays.task_children)
-            self.task_nodes = jnp.asarray(arrays.task_nodes)
-            self.node_of_mask = jnp.asarray(arrays.node_of_mask)
+            plans = arrays.task_plans
             self.tree_subgoals = np.asarray(arrays.children).any(axis=0)
             self.tracked = jnp.ones(self.S, bool)
-        else:  # one subgoal: the final goal, from every node
+        else:  # one subgoal, the final goal: a single one-step plan
             final = np.eye(self.S, dtype=bool)[env.final_index]
-            self.T = 1
-            self.task_children = jnp.asarray(np.stack([final, np.zeros_like(final)])[None])  # root -> final -> (end)
-            self.task_nodes = jnp.ones((1, 2), bool)
-            self.node_of_mask = jnp.asarray((np.arange(2 ** self.S) >> env.final_index) & 1, jnp.int32)
+            plans = np.full((1, 1, self.S), -1, np.int32)
+            plans[0, 0, 0] = env.final_index
             self.tree_subgoals = final
             self.tracked = jnp.asarray(final)
+        self.T = plans.shape[0]
+        self.plans = jnp.asarray(plans)                                   # [T, P, L]
+        self.plan_len = jnp.asarray((plans >= 0).sum(-1), jnp.int32)     # [T, P]
+        self.plan_members = jnp.asarray((np.arange(self.S) == plans[..., None]).any(-2))   # [T, P, S]
         self.follow_plan = config.method == "ldsc" and (self.T > 1 if config.follow_plan is None else config.follow_plan)
         self.task_input = self.T if self.T > 1 else 0   # the subgoal DQN's task one-hot (none for one task)
         # Ending the episode off the task's plans is worth as much as never ending it.
         self.off_plan_reward = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
         self.requires = jnp.asarray(env.requires)
-        self.bits = jnp.asarray(1 << np.arange(self.S), jnp.int32)
         self.obs_size = env.observation_size
 
     # ----------------------------------------------------------------- init
@@ -157,7 +155,8 @@ class LDSC:
         f0, i0 = jnp.float32(0), jnp.int32(0)
         return Control(subgoal=jnp.int32(-1), option=jnp.int32(-1), sg_obs=obs, sg_return=f0, sg_steps=i0,
                        opt_obs=obs, opt_return=f0, opt_steps=i0, window_xy=jnp.zeros((W, 2)), window_n=i0,
-                       ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32), on_plan=jnp.bool_(True))
+                       ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32),
+                       plan_pos=jnp.where(self.plan_len[task] > 0, 0, -1).astype(jnp.int32))
 
     def _draw_task(self, key: jax.Array, episode: jax.Array, stage: jax.Array) -> jax.Array:
         """The task of episode number `episode` under the configured schedule."""
@@ -182,16 +181,29 @@ class LDSC:
         return jnp.any(state.options.needs_fit)
 
     # -------------------------------------------------------------- helpers
-    def node_of(self, achieved: jax.Array) -> jax.Array:
-        """The tree node whose achieved set is `achieved`, or -1."""
-        return self.node_of_mask[jnp.sum(jnp.where(achieved, self.bits, 0))]
+    def next_steps(self, plan_pos: jax.Array, task: jax.Array) -> jax.Array:
+        """[P] the next subgoal of each plan still followed (-1 if broken or complete)."""
+        pos = jnp.clip(plan_pos, 0, self.S - 1)
+        step = jnp.take_along_axis(self.plans[task], pos[:, None], axis=1)[:, 0]
+        return jnp.where((plan_pos >= 0) & (plan_pos < self.plan_len[task]), step, -1)
 
-    def subgoal_mask(self, achieved: jax.Array, task: jax.Array) -> jax.Array:
-        """The task's next subgoals at the node of `achieved`; off its plans, the map's reachable subgoals."""
-        node = self.node_of(achieved)
+    def subgoal_mask(self, plan_pos: jax.Array, achieved: jax.Array, task: jax.Array) -> jax.Array:
+        """The next steps of the task's plans still followed; once every plan is broken, the
+        map's reachable subgoals (the paper's tree has no node there)."""
+        steps = self.next_steps(plan_pos, task)
+        mask = jnp.any(steps[:, None] == jnp.arange(self.S), axis=0) & ~achieved
         ready = ~jnp.any(self.requires & ~achieved[None, :], axis=-1) & ~achieved
-        on_tree = (node >= 0) & self.task_nodes[task, jnp.maximum(node, 0)]
-        return jnp.where(on_tree, self.task_children[task, jnp.maximum(node, 0)], ready)
+        return jnp.where(jnp.any(plan_pos >= 0), mask, ready)
+
+    def advance_plans(self, plan_pos: jax.Array, newly: jax.Array, task: jax.Array) -> jax.Array:
+        """Plan positions after the subgoals `newly` were achieved: a plan whose next step was
+        reached advances; one that saw another of its own steps first is broken; subgoals
+        outside a plan leave it as it is (optional detours are allowed)."""
+        steps = self.next_steps(plan_pos, task)
+        hit_next = (steps >= 0) & newly[jnp.maximum(steps, 0)]
+        others = newly[None, :] & self.plan_members[task] & (jnp.arange(self.S) != steps[:, None])
+        broken = (plan_pos >= 0) & jnp.any(others, axis=1)
+        return jnp.where(broken, -1, plan_pos + hit_next).astype(jnp.int32)
 
     def subgoal_input(self, obs: jax.Array, task: jax.Array) -> jax.Array:
         return jnp.concatenate([obs, jax.nn.one_hot(task, self.T)]) if self.task_input else obs
@@ -219,7 +231,7 @@ class LDSC:
 
         # Subgoal level: choose among the tree node's children when no subgoal is active.
         need_sg = ctl.subgoal < 0
-        sg_mask = self.subgoal_mask(flags, task)
+        sg_mask = self.subgoal_mask(ctl.plan_pos, flags, task)
         g_new = self._choose(dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, task)), sg_mask,
                              dqn.epsilon(state.subgoal_dqn, c.subgoal_dqn), k_sg, explore)
         g = jnp.where(need_sg, g_new, ctl.subgoal)
@@ -265,15 +277,12 @@ class LDSC:
         opt_end = reached | timed_out | progressed | env_next.done
         sg_end = progressed | env_next.done
 
-        newly = next_flags & ~flags
-        node = self.node_of(flags)
-        along_edge = ((jnp.sum(newly) == 1) & (node >= 0)
-                      & self.task_children[task, jnp.maximum(node, 0), jnp.argmax(newly)])
-        on_plan = ctl.on_plan & (~jnp.any(newly) | along_edge)
-        success = env_next.terminated & on_plan if self.follow_plan else env_next.terminated
+        plan_pos = self.advance_plans(ctl.plan_pos, next_flags & ~flags, task)
+        completed = jnp.any((plan_pos >= 0) & (plan_pos == self.plan_len[task]))
+        success = env_next.terminated & completed if self.follow_plan else env_next.terminated
         task_reward = env_next.reward
         if self.follow_plan:
-            task_reward = jnp.where(env_next.terminated & ~on_plan, self.off_plan_reward, task_reward)
+            task_reward = jnp.where(env_next.terminated & ~completed, self.off_plan_reward, task_reward)
 
         gamma = c.gamma
         option_reward = jnp.where(g_done, 0.0, -1.0)
@@ -303,7 +312,7 @@ class LDSC:
             sg_tr = SMDPTransition(obs=self.subgoal_input(sg_obs, task), action=g, reward=sg_return,
                                    discount=jnp.where(env_next.terminated, 0.0, gamma ** sg_steps.astype(jnp.float32)),
                                    next_obs=self.subgoal_input(next_obs, task),
-                                   next_mask=self.subgoal_mask(next_flags, task))
+                                   next_mask=self.subgoal_mask(plan_pos, next_flags, task))
             subgoal_replay = replay.add(state.subgoal_replay, sg_tr, sg_end)
             batch, w = replay.sample(subgoal_replay, k_b4, c.subgoal_dqn.batch_size)
             subgoal_dqn, _ = dqn.update(subgoal_dqn, c.subgoal_dqn, batch,
@@ -335,7 +344,7 @@ class LDSC:
         cont = Control(subgoal=jnp.where(sg_end, -1, g), option=jnp.where(opt_end, -1, o), sg_obs=sg_obs,
                        sg_return=sg_return, sg_steps=sg_steps, opt_obs=opt_obs, opt_return=opt_return,
                        opt_steps=opt_steps, window_xy=window_xy, window_n=window_n, ep_return=ep_return,
-                       ep_option_execs=ep_execs, task=task, on_plan=on_plan)
+                       ep_option_execs=ep_execs, task=task, plan_pos=plan_pos)
         control = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._fresh_control(env_after.obs, next_task), cont)
         table = table.replace(hit_latch=table.hit_latch & ~done)
         new_state = state.replace(env=env_after, control=control, learners=learners, option_dqn=option_dqn,
