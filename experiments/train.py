@@ -234,8 +234,8 @@ def _meta(config, spec, chunk, wall) -> dict[str, Any]:
     """Checkpoint metadata: the config, progress, and the map and tree files themselves, so a
     checkpoint can be inspected or resumed on a machine that lacks them."""
     import envs_mjx
-    from ldsc_jax.tree import builtin_tree_path
-    tree = config.tree or (str(builtin_tree_path(Path(config.map).stem)) if config.method == "ldsc" else None)
+    from ldsc_jax.tree import resolve_tree_path
+    tree = resolve_tree_path(config.tree, Path(config.map).stem) if config.method == "ldsc" else None
     return dict(config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall,
                 layout_text=envs_mjx.map_path(config.map).read_text(),
                 tree_json=Path(tree).read_text() if tree else None)

@@ -284,6 +284,18 @@ def builtin_tree_path(map_name: str) -> Path:
     return path
 
 
+def resolve_tree_path(tree: str | os.PathLike | None, map_name: str) -> Path:
+    """The tree file meant by ``tree``: a path; the name of a shipped tree (``e_maze_tasks``);
+    or, for None, the map's shipped tree."""
+    if tree is None:
+        return builtin_tree_path(map_name)
+    path = Path(tree)
+    shipped = TREES_DIR / f"{tree}.json"
+    if not path.exists() and os.sep not in str(tree) and shipped.is_file():
+        return shipped
+    return path
+
+
 def load_tree(path: str | os.PathLike, map_subgoals: MapSubgoals,
               expected_map: str | None = None) -> SubgoalTree:
     """Read, validate and build the tree in the JSON file ``path``."""
@@ -291,8 +303,8 @@ def load_tree(path: str | os.PathLike, map_subgoals: MapSubgoals,
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise TreeError(source, "file not found; check the path, or use builtin_tree_path(map_name) "
-                        "for a shipped tree") from None
+        shipped = sorted(p.stem for p in TREES_DIR.glob("*.json"))
+        raise TreeError(source, f"file not found; check the path, or name a shipped tree: {', '.join(shipped)}") from None
     except (OSError, UnicodeDecodeError) as err:
         raise TreeError(source, f"cannot read file ({err}); it must be UTF-8 JSON") from None
     try:

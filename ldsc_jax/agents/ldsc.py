@@ -21,7 +21,7 @@ from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.types import SMDPTransition, Transition
-from ldsc_jax.tree import MapSubgoals, SubgoalTree, TreeArrays, builtin_tree_path, load_tree
+from ldsc_jax.tree import MapSubgoals, SubgoalTree, TreeArrays, load_tree, resolve_tree_path
 
 
 @struct.dataclass
@@ -79,8 +79,8 @@ def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
 
 
 def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
-    """The subgoal tree for `env`: `path`, or the shipped tree of the map."""
-    return load_tree(path or builtin_tree_path(env.name), map_subgoals(env), expected_map=env.name)
+    """The subgoal tree for `env`: a file, a shipped tree's name, or (None) the map's shipped tree."""
+    return load_tree(resolve_tree_path(path, env.name), map_subgoals(env), expected_map=env.name)
 
 
 class LDSC:
@@ -139,7 +139,7 @@ class LDSC:
         env_state = self.env.reset(k_env)
         stage = jnp.int32(0)
         return LDSCState(
-            env=env_state, control=self._fresh_control(env_state.obs, self._draw_task(k_task, jnp.int32(0), stage)),
+            env=env_state, control=self._fresh_control(env_state.obs, self.draw_task(k_task, jnp.int32(0), stage)),
             learners=learners,
             option_dqn=dqn.init(k_opt, c.option_dqn, self.obs_size + S, O),
             subgoal_dqn=dqn.init(k_sg, c.subgoal_dqn, self.obs_size + self.task_input, S),
@@ -158,7 +158,7 @@ class LDSC:
                        ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32),
                        plan_pos=jnp.where(self.plan_len[task] > 0, 0, -1).astype(jnp.int32))
 
-    def _draw_task(self, key: jax.Array, episode: jax.Array, stage: jax.Array) -> jax.Array:
+    def draw_task(self, key: jax.Array, episode: jax.Array, stage: jax.Array) -> jax.Array:
         """The task of episode number `episode` under the configured schedule."""
         if self.T == 1:
             return jnp.int32(0)
@@ -168,12 +168,17 @@ class LDSC:
         high = stage + 1 if schedule == "curriculum" else self.T
         return jax.random.randint(key, (), 0, high, dtype=jnp.int32)
 
+    def curriculum_stage(self, success_ema: jax.Array, stage: jax.Array) -> jax.Array:
+        """The next stage: one task further once the newest task's success average reaches the threshold."""
+        mastered = success_ema[stage] >= self.config.curriculum_threshold
+        return jnp.minimum(stage + mastered, self.T - 1).astype(jnp.int32)
+
     def begin_episode(self, state: LDSCState, key: jax.Array, task: jax.Array | None = None) -> LDSCState:
         """The state with a fresh episode (env reset, no active subgoal or option) of `task`
         (default: drawn by the schedule)."""
         env_state = self.env.reset(key)
         if task is None:
-            task = self._draw_task(jax.random.fold_in(key, 1), state.episodes, state.task_stage)
+            task = self.draw_task(jax.random.fold_in(key, 1), state.episodes, state.task_stage)
         return state.replace(env=env_state, control=self._fresh_control(env_state.obs, task), key=key)
 
     def pending_structural(self, state: LDSCState) -> jax.Array:
@@ -334,9 +339,8 @@ class LDSC:
         # Task schedule: per-task success averages, the curriculum stage, the next episode's task.
         ema = state.task_success_ema
         ema = ema.at[task].add(jnp.where(done, 0.1 * (success - ema[task]), 0.0))
-        mastered = ema[jnp.minimum(state.task_stage, self.T - 1)] >= c.curriculum_threshold
-        stage = jnp.minimum(state.task_stage + mastered, self.T - 1).astype(jnp.int32)
-        next_task = self._draw_task(k_task, state.episodes + 1, stage)
+        stage = self.curriculum_stage(ema, state.task_stage)
+        next_task = self.draw_task(k_task, state.episodes + 1, stage)
 
         # Episode end: reset the env and the control state; clear the per-episode hit latches.
         fresh_env = env.reset(k_reset)
