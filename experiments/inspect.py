@@ -29,18 +29,20 @@ def checkpoint_dir(path: Path) -> Path:
     return path
 
 
-def load(path: Path, step: int | None = None):
-    """(trainer, state, meta) restored from a checkpoint directory."""
+def load_trainer(path: Path, step: int | None = None):
+    """(trainer, meta) of a checkpointed run, from its metadata alone (no state is read); the
+    layout and tree files travel in the metadata, so a moved checkpoint still loads."""
     import dataclasses
 
-    import jax
     from ldsc_jax.checkpoint import Checkpoints
     from ldsc_jax.train import make_train
 
     ckpt = Checkpoints(checkpoint_dir(path))
     if ckpt.latest_step() is None:
+        ckpt.close()
         raise FileNotFoundError(f"{path}: no checkpoint found (expected a run directory or its checkpoints/)")
     meta = ckpt.restore_meta(step)
+    ckpt.close()
     config = config_from_dict(meta["config"])
     scratch = Path(tempfile.mkdtemp(prefix="ldsc_inspect_"))
     if meta.get("layout_text") and not _is_known_map(config.map):
@@ -51,7 +53,16 @@ def load(path: Path, step: int | None = None):
         tree = scratch / "tree.json"
         tree.write_text(meta["tree_json"])
         config = dataclasses.replace(config, tree=str(tree))
-    trainer = make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"])
+    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"]), meta
+
+
+def load(path: Path, step: int | None = None):
+    """(trainer, state, meta) restored from a checkpoint directory."""
+    import jax
+    from ldsc_jax.checkpoint import Checkpoints
+
+    trainer, _ = load_trainer(path, step)
+    ckpt = Checkpoints(checkpoint_dir(path))
     like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     state, meta = ckpt.restore(like, step)
     ckpt.close()

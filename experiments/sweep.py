@@ -24,7 +24,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from experiments.train import BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, run, validate_config
+from experiments.train import (BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, check_checkpoint, check_init_from,
+                               run, validate_config)
 
 METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 PAPER = {  # Table I of the paper: success rate %, time
@@ -55,6 +56,7 @@ class SweepConfig:
     checkpoint_every: int = 5
     base_seed: int = 0
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
+    init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
 
 
@@ -74,11 +76,26 @@ def run_config(sweep: SweepConfig, map_name: str, method: str):
     return apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), sweep.overrides)
 
 
-def run_spec(sweep: SweepConfig, map_name: str) -> RunSpec:
+def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:
     episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
     return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
                    eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
-                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed)
+                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from)
+
+
+TRANSFERABLE = ("ldsc", "dsc", "ddpg")
+
+
+def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
+    """(map, method, label, init_from) of every run; with `init_from`, a transferable method runs
+    from scratch (label METHOD) and from the checkpoint's options (METHOD+transfer), same seeds."""
+    cells = []
+    for map_name in sweep.maps:
+        for method in sweep.methods:
+            cells.append((map_name, method, method, None))
+            if sweep.init_from and method in TRANSFERABLE:
+                cells.append((map_name, method, f"{method}+transfer", sweep.init_from))
+    return cells
 
 
 def validate(sweep: SweepConfig) -> None:
@@ -93,9 +110,14 @@ def validate(sweep: SweepConfig) -> None:
             raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
     if sweep.tree and len(sweep.maps) > 1:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
-    for map_name in sweep.maps:
-        for method in sweep.methods:
-            validate_config(run_config(sweep, map_name, method))
+    if sweep.init_from:
+        check_checkpoint(Path(sweep.init_from), "--init-from")
+    for map_name, method, _, init_from in grid(sweep):
+        config = run_config(sweep, map_name, method)
+        validate_config(config)
+        if init_from:
+            from ldsc_jax.train import make_train
+            check_init_from(make_train(config, sweep.seeds), Path(init_from))
 
 
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True) -> list[dict[str, Any]]:
@@ -104,31 +126,39 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
     if not resume:
         (out / "sweep.json").write_text(json.dumps(dataclasses.asdict(sweep), indent=2))
     summaries = []
-    for map_name in sweep.maps:
-        for method in sweep.methods:
-            run_dir = out / Path(map_name).stem / method
-            if (run_dir / "summary.json").exists():
-                summaries.append(json.loads((run_dir / "summary.json").read_text()))
-                continue
-            config = run_config(sweep, map_name, method)
-            summaries.append(run(config, run_spec(sweep, map_name), run_dir,
-                                 resume=(run_dir / "config.json").exists(), progress=progress,
-                                 desc=f"{Path(map_name).stem}/{method}"))
+    for map_name, method, label, init_from in grid(sweep):
+        run_dir = out / Path(map_name).stem / label
+        if (run_dir / "summary.json").exists():
+            summaries.append(json.loads((run_dir / "summary.json").read_text()))
+            continue
+        config = run_config(sweep, map_name, method)
+        summaries.append(run(config, run_spec(sweep, map_name, init_from), run_dir,
+                             resume=(run_dir / "config.json").exists(), progress=progress,
+                             desc=f"{Path(map_name).stem}/{label}"))
     write_results(out, sweep)
     return summaries
 
 
 def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
     runs = []
-    for map_name in sweep.maps:
-        for method in sweep.methods:
-            run_dir = out / Path(map_name).stem / method
-            if not (run_dir / "summary.json").exists():
-                continue
-            summary = json.loads((run_dir / "summary.json").read_text())
-            episodes = [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines() if line]
-            runs.append(dict(map=Path(map_name).stem, method=method, summary=summary, episodes=episodes))
+    for map_name, _, label, _ in grid(sweep):
+        run_dir = out / Path(map_name).stem / label
+        if not (run_dir / "summary.json").exists():
+            continue
+        summary = json.loads((run_dir / "summary.json").read_text())
+        episodes = [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines() if line]
+        runs.append(dict(map=Path(map_name).stem, method=label, summary=summary, episodes=episodes))
     return runs
+
+
+def episodes_to(episodes: list[dict], seed: int, level: float = 0.9, window: int = 10) -> float:
+    """First training episode of `seed` at which the success rate of the last `window` episodes
+    reaches `level` (NaN if never)."""
+    success = np.array([e["success"] for e in episodes if e["seed"] == seed], float)
+    if len(success) < window:
+        return float("nan")
+    hit = np.nonzero(np.convolve(success, np.ones(window) / window, mode="valid") >= level - 1e-9)[0]
+    return float(hit[0] + window) if len(hit) else float("nan")
 
 
 def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1) -> list[dict[str, Any]]:
@@ -141,11 +171,14 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1) -> list[di
         seeds = r["summary"]["seeds"]
         returns = np.array([np.mean([e["episode_return"] for e in r["episodes"] if e["seed"] == s] or [np.nan])
                             for s in range(seeds)])
+        to90 = np.array([episodes_to(r["episodes"], s) for s in range(seeds)])
         rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
                          success_mean=success.mean(), success_std=success.std(),
                          steps_mean=steps.mean(), steps_std=steps.std(),
                          sim_seconds_mean=steps.mean() * step_seconds, sim_seconds_std=steps.std() * step_seconds,
                          avg_reward_mean=np.nanmean(returns), avg_reward_std=np.nanstd(returns),
+                         episodes_to_90_mean=np.nanmean(to90) if np.isfinite(to90).any() else float("nan"),
+                         seeds_reaching_90=int(np.isfinite(to90).sum()),
                          episodes=int(min(r["summary"]["episodes_per_seed"])),
                          env_steps_per_seed=r["summary"]["env_steps_per_seed"],
                          wall_s=r["summary"]["train_wall_s"]))
@@ -162,20 +195,40 @@ def write_results(out: Path, sweep: SweepConfig) -> None:
         writer.writeheader()
         writer.writerows(rows)
     lines = ["| map | method | success rate % | completion time (steps) | time (sim. s) | average reward | "
-             "episodes | env steps / seed | wall (s) | paper success % | paper time |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "episodes to 90% (seeds) | episodes | env steps / seed | wall (s) | paper success % | paper time |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
+        to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
         lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
                      f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['sim_seconds_mean']:.1f} ± "
                      f"{r['sim_seconds_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
-                     f"{r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {paper[0]} | {paper[1]} |")
+                     f"{to90} | {r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | "
+                     f"{paper[0]} | {paper[1]} |")
     lines += ["", f"Seeds per run: {rows[0]['seeds']}. Success rate and completion time come from the final "
               "greedy evaluation (failed episodes count as the time limit); average reward is the mean "
               "training-episode return; ± is the standard deviation over seeds; one env step is 0.1 s of "
-              "simulated time. Paper columns: Table I of the LDSC paper (its 'Time (s)' is undefined there)."]
+              "simulated time; episodes to 90% is the first training episode at which the last 10 episodes' "
+              "success rate reaches 90%, averaged over the seeds that got there (their count in brackets). "
+              "Paper columns: Table I of the LDSC paper (its 'Time (s)' is undefined there)."]
+    lines += task_table(runs)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     plot_curves(runs, out / "reward_curves.png")
+
+
+def task_table(runs: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines of the final greedy success per task, for runs whose tree has several tasks."""
+    multi = [r for r in runs if "by_task" in r["summary"]["final_eval"]]
+    if not multi:
+        return []
+    lines = ["", "Per task (final greedy evaluation; success means one of the task's plans was followed to the goal):",
+             "", "| map | method | task | instruction | success rate % | completion time (steps) |", "|---|---|---|---|---|---|"]
+    for r in multi:
+        for t in r["summary"]["final_eval"]["by_task"]:
+            success, steps = np.array(t["success_rate"]) * 100, np.array(t["steps"], float)
+            lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
+                         f"{success.mean():.1f} ± {success.std():.1f} | {steps.mean():.0f} ± {steps.std():.0f} |")
+    return lines
 
 
 def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,7 +285,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--eval-episodes", type=int, help="greedy episodes per seed per evaluation")
     p.add_argument("--checkpoint-every", type=int, help="chunks between checkpoints")
     p.add_argument("--seed", type=int, dest="base_seed", help="base random seed")
-    p.add_argument("--tree", help="subgoal-tree JSON for LDSC (with a single map)")
+    p.add_argument("--tree", help="subgoal-tree JSON or shipped tree name for LDSC (with a single map)")
+    p.add_argument("--init-from", metavar="RUN", help="also run each ldsc/dsc/ddpg cell from this run's options "
+                   "(METHOD+transfer), on the same seeds, to compare transfer with training from scratch")
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="agent config override, e.g. --set gestation=3 (replaces the preset's overrides)")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")

@@ -128,10 +128,13 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     from ldsc_jax.train import make_train
 
     trainer = make_train(config, spec.seeds, spec.chunk_steps)
-    state = trainer.init(jax.random.PRNGKey(spec.base_seed))
     resuming = resume and (out / "checkpoints").is_dir() and Checkpoints(out / "checkpoints").latest_step() is not None
+    transferring = bool(spec.init_from) and not resuming
+    if transferring:       # before any compile or write: a checkpoint that does not fit changes nothing
+        check_init_from(trainer, Path(spec.init_from))
+    state = trainer.init(jax.random.PRNGKey(spec.base_seed))
     transfer = None
-    if spec.init_from and not resuming:   # before any write: a checkpoint that does not fit changes nothing
+    if transferring:
         state, transfer = init_from(trainer, state, Path(spec.init_from))
     out.mkdir(parents=True, exist_ok=True)
     ckpt = Checkpoints(out / "checkpoints")
@@ -200,15 +203,22 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     return summary
 
 
+def check_init_from(trainer, path: Path) -> None:
+    """BadInput unless the run checkpointed at `path` has options that fit `trainer`'s run."""
+    from experiments.inspect import load_trainer
+    from ldsc_jax.transfer import TransferError, check_transfer
+    try:
+        check_transfer(trainer, load_trainer(path)[0])
+    except (TransferError, FileNotFoundError) as err:
+        raise BadInput(f"--init-from {path}: {err}") from None
+
+
 def init_from(trainer, state, path: Path):
     """`state` with the options of the run checkpointed at `path` (see ldsc_jax.transfer)."""
     from experiments.inspect import load
-    from ldsc_jax.transfer import TransferError, transfer_options
-    try:
-        old_trainer, old_state, _ = load(path)
-        return transfer_options(trainer, state, old_trainer, old_state)
-    except (TransferError, FileNotFoundError) as err:
-        raise BadInput(f"--init-from {path}: {err}") from None
+    from ldsc_jax.transfer import transfer_options
+    old_trainer, old_state, _ = load(path)
+    return transfer_options(trainer, state, old_trainer, old_state)
 
 
 def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:

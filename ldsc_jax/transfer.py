@@ -26,25 +26,15 @@ class TransferError(ValueError):
 
 def transfer_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, dict[str, Any]]:
     """`new_state` with the old run's options (and values where they fit); and what moved."""
+    check_transfer(new_trainer, old_trainer)
     new, old = new_trainer.agent, old_trainer.agent
-    for trainer, role in ((new_trainer, "this run"), (old_trainer, "the checkpoint's run")):
-        if trainer.config.method not in ("ldsc", "dsc", "ddpg"):
-            raise TransferError(f"{role} uses method {trainer.config.method!r}; option transfer works between "
-                                "ldsc, dsc and ddpg runs (Option-Critic options are not subgoal options)")
-    new_names, old_names = new_trainer.env.subgoal_names, old_trainer.env.subgoal_names
-    if tuple(new_names) != tuple(old_names):
-        raise TransferError(f"the checkpoint's map has subgoals {list(old_names)} but this map has {list(new_names)}; "
-                            "options transfer between maps with the same predicates in the same order")
-    if new.obs_size != old.obs_size:
-        raise TransferError(f"observation sizes differ ({old.obs_size} vs {new.obs_size})")
-
     n_old = int(np.asarray(old_state.env_steps).shape[0])
     n_new = int(np.asarray(new_state.env_steps).shape[0])
     pick = np.arange(n_new) % n_old
     O = min(new.O, old.O)
     rows = jnp.asarray(np.asarray(old.tree_subgoals))           # subgoals the old run chained
     report: dict[str, Any] = dict(seeds_from=pick.tolist(), option_slots=O,
-                                  subgoals=[n for n, r in zip(new_names, np.asarray(rows)) if r])
+                                  subgoals=[n for n, r in zip(new_trainer.env.subgoal_names, np.asarray(rows)) if r])
 
     def graft(new_leaf, old_leaf):
         """Old slots [:O] of the covered subgoal rows, per seed, into the new [seeds, S, O, ...] leaf."""
@@ -53,10 +43,6 @@ def transfer_options(new_trainer, new_state, old_trainer, old_state) -> tuple[An
         return new_leaf.at[:, :, :O].set(jnp.where(take, old_leaf, new_leaf[:, :, :O]))
 
     old_table, new_table = old_state.options, new_state.options
-    if old_table.examples_xy.shape[3:] != new_table.examples_xy.shape[3:]:
-        raise TransferError(f"example_capacity differs ({old_table.examples_xy.shape[3]} in the checkpoint, "
-                            f"{new_table.examples_xy.shape[3]} here); set --set example_capacity="
-                            f"{old_table.examples_xy.shape[3]} to reuse its classifiers")
     learners = jax.tree.map(graft, new_state.learners, old_state.learners)
     per_slot = {f: jax.tree.map(graft, getattr(new_table, f), getattr(old_table, f)) for f in _SLOT_FIELDS}
     by_subgoal = lambda n, o: jnp.where(rows.reshape((1, -1) + (1,) * (n.ndim - 2)), o[pick], n)
@@ -84,6 +70,29 @@ def transfer_options(new_trainer, new_state, old_trainer, old_state) -> tuple[An
 _SLOT_FIELDS = ("created", "trained", "hits", "init_execs", "needs_fit", "examples_xy", "examples_pos",
                 "examples_valid", "examples_next", "classifier", "executions", "successes", "created_at")
 
+
+def check_transfer(new_trainer, old_trainer) -> None:
+    """Raise TransferError unless the old run's options fit the new run (no state needed)."""
+    new, old = new_trainer.agent, old_trainer.agent
+    for trainer, role in ((new_trainer, "this run"), (old_trainer, "the checkpoint's run")):
+        if trainer.config.method not in ("ldsc", "dsc", "ddpg"):
+            raise TransferError(f"{role} uses method {trainer.config.method!r}; option transfer works between "
+                                "ldsc, dsc and ddpg runs (Option-Critic options are not subgoal options)")
+    new_names, old_names = new_trainer.env.subgoal_names, old_trainer.env.subgoal_names
+    if tuple(new_names) != tuple(old_names):
+        raise TransferError(f"the checkpoint's map has subgoals {list(old_names)} but this map has {list(new_names)}; "
+                            "options transfer between maps with the same predicates in the same order")
+    if new.obs_size != old.obs_size:
+        raise TransferError(f"observation sizes differ ({old.obs_size} vs {new.obs_size})")
+    key = jax.random.PRNGKey(0)
+    shapes = lambda agent: [(x.shape[:1] + x.shape[2:]) for x in jax.tree.leaves(jax.eval_shape(agent.init, key).learners)]
+    if shapes(new) != shapes(old):
+        raise TransferError(f"the option learners' networks differ (ddpg.hidden {list(old_trainer.config.ddpg.hidden)} "
+                            f"in the checkpoint, {list(new_trainer.config.ddpg.hidden)} here); use the same ddpg settings")
+    old_c, new_c = old_trainer.config.example_capacity, new_trainer.config.example_capacity
+    if old_c != new_c:
+        raise TransferError(f"example_capacity differs ({old_c} in the checkpoint, {new_c} here); "
+                            f"set --set example_capacity={old_c} to reuse its classifiers")
 
 def _same_shapes(a, b) -> bool:
     sa = jax.tree.map(lambda x: x.shape[1:], a)

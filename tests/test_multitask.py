@@ -164,3 +164,32 @@ def test_init_from_refuses_what_does_not_fit(two_task_run, tmp_path, capsys, arg
     assert train_mod.main(argv) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_sweep_compares_transfer_with_scratch_and_reports_tasks(two_task_run, tmp_path, capsys):
+    from experiments import sweep as sweep_mod
+    _, _, _, _, run_dir = two_task_run
+    out = tmp_path / "sweep"
+    argv = ["--maps", ROOM, "--tree", TREE, "--methods", "ldsc", "--seeds", "2", "--episodes", "2",
+            "--chunk-steps", "100", "--eval-episodes", "1", "--init-from", str(run_dir), "--out", str(out),
+            "--no-progress", "--set", "ddpg.hidden=[64,64]", "--set", "replay_capacity=20000",
+            "--set", "smdp_capacity=2000"]
+    assert sweep_mod.main(argv) == 0
+    table = (out / "results.md").read_text()
+    assert "| two_task_room | ldsc |" in table and "| two_task_room | ldsc+transfer |" in table
+    assert "Take the blue key, then reach the red ball." in table          # the per-task table
+    assert (out / "two_task_room" / "ldsc+transfer" / "transfer.json").exists()
+    assert not (out / "two_task_room" / "ldsc" / "transfer.json").exists()
+    # A checkpoint whose networks differ is refused before anything is written.
+    bad = tmp_path / "bad"
+    argv[argv.index("--out") + 1] = str(bad)
+    argv[argv.index("ddpg.hidden=[64,64]")] = "ddpg.hidden=[32,32]"
+    assert sweep_mod.main(argv) == 2
+    assert "networks differ" in capsys.readouterr().err and not bad.exists()
+
+
+def test_episodes_to_90_percent():
+    from experiments.sweep import episodes_to
+    rows = [dict(seed=0, success=s) for s in [0] * 5 + [1] * 12] + [dict(seed=1, success=0)] * 20
+    assert episodes_to(rows, 0) == 14.0          # episodes 5..14 are the first window with 9 successes of 10
+    assert np.isnan(episodes_to(rows, 1))
