@@ -108,30 +108,36 @@ def option_report(trainer, state, seed: int) -> list[dict]:
 
 
 def tree_values(trainer, state, seed: int) -> list[str]:
-    """The subgoal tree with Q_phi of each child at a representative state of each node."""
+    """The subgoal tree with Q_phi of each child at a representative state of each node
+    (per task when the tree has several)."""
     import jax
     import jax.numpy as jnp
     from ldsc_jax.learners import dqn
 
-    tree, env = trainer.tree, trainer.env
+    tree, env, agent = trainer.tree, trainer.env, trainer.agent
     if tree is None:
         return [f"(method {trainer.config.method}: no subgoal tree; the only subgoal is the final goal)"]
     params = jax.tree.map(lambda x: x[seed], state.subgoal_dqn.params)
     names = env.subgoal_names
-    child_mask = tree.to_arrays().children
     lines = []
-    for n, node in enumerate(tree.nodes):
-        children = [names[s] for s in range(len(names)) if child_mask[n, s]]
-        if not children:
-            continue
-        flags = np.array([name in node for name in names], np.float32)
-        last = [o.pos for o in env.spec.objects if o.name in node]
-        xy = last[-1] if last else env.spec.starts[0]
-        obs = jnp.concatenate([jnp.array([xy[0], xy[1], 1.0, 0.0, 0.0, 0.0, 0.0]), jnp.asarray(flags)])
-        q = np.asarray(dqn.q_values(params, obs))
-        label = "{" + ", ".join(sorted(node)) + "}" if node else "{} (start)"
-        vals = ", ".join(f"{c}: {q[names.index(c)]:.1f}" for c in children)
-        lines.append(f"  {label} -> {vals}")
+    for t, task in enumerate(tree.tasks):
+        if len(tree.tasks) > 1:
+            lines.append(f"  task {t}: {task.instruction}")
+        children: dict[frozenset, list[str]] = {}
+        for plan in task.plans:
+            for k, step in enumerate(plan):
+                children.setdefault(frozenset(plan[:k]), [])
+                if step not in children[frozenset(plan[:k])]:
+                    children[frozenset(plan[:k])].append(step)
+        for node, nxt in children.items():
+            flags = np.array([name in node for name in names], np.float32)
+            last = [o.pos for o in env.spec.objects if o.name in node]
+            xy = last[-1] if last else env.spec.starts[0]
+            obs = jnp.concatenate([jnp.array([xy[0], xy[1], 1.0, 0.0, 0.0, 0.0, 0.0]), jnp.asarray(flags)])
+            q = np.asarray(dqn.q_values(params, agent.subgoal_input(obs, jnp.int32(t))))
+            label = "{" + ", ".join(sorted(node)) + "}" if node else "{} (start)"
+            vals = ", ".join(f"{c}: {q[names.index(c)]:.1f}" for c in nxt)
+            lines.append(f"  {label} -> {vals}")
     return lines
 
 

@@ -193,3 +193,11 @@ def test_episodes_to_90_percent():
     rows = [dict(seed=0, success=s) for s in [0] * 5 + [1] * 12] + [dict(seed=1, success=0)] * 20
     assert episodes_to(rows, 0) == 14.0          # episodes 5..14 are the first window with 9 successes of 10
     assert np.isnan(episodes_to(rows, 1))
+
+
+def test_inspect_reports_values_per_task(two_task_run):
+    from experiments.inspect import tree_values
+    trainer, state, _, _, _ = two_task_run
+    lines = tree_values(trainer, state, seed=0)
+    assert lines[0].startswith("  task 0: Reach the red ball.") and any("task 1:" in l for l in lines)
+    assert sum("{} (start) ->" in l for l in lines) == 2 and any("{key} -> goal:" in l for l in lines)
