@@ -222,12 +222,18 @@ def task_table(runs: list[dict[str, Any]]) -> list[str]:
     if not multi:
         return []
     lines = ["", "Per task (final greedy evaluation; success means one of the task's plans was followed to the goal):",
-             "", "| map | method | task | instruction | success rate % | completion time (steps) |", "|---|---|---|---|---|---|"]
+             "", "| map | method | task | instruction | success rate % | completion time (steps) | "
+             "episodes of the task to 90% (seeds) |", "|---|---|---|---|---|---|---|"]
     for r in multi:
+        seeds = r["summary"]["seeds"]
         for t in r["summary"]["final_eval"]["by_task"]:
             success, steps = np.array(t["success_rate"]) * 100, np.array(t["steps"], float)
+            own = [e for e in r["episodes"] if e.get("task", 0) == t["task"]]
+            to90 = np.array([episodes_to(own, s) for s in range(seeds)])
+            reach = "never" if not np.isfinite(to90).any() else f"{np.nanmean(to90):.0f} ({np.isfinite(to90).sum()})"
             lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
-                         f"{success.mean():.1f} ± {success.std():.1f} | {steps.mean():.0f} ± {steps.std():.0f} |")
+                         f"{success.mean():.1f} ± {success.std():.1f} | {steps.mean():.0f} ± {steps.std():.0f} | "
+                         f"{reach} |")
     return lines
 
 
