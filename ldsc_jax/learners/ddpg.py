@@ -37,6 +37,7 @@ class DDPGConfig:
     eps_start: float = 1.0  # scale of the OU noise
     eps_decay: float = 1e-5  # linear decrement per exploring `act` call
     eps_min: float = 0.0
+    action_l2: float = 0.0  # actor loss += action_l2 * mean(mu(s)^2) (HER's DDPG uses 1.0; DSC has none)
 
 
 @struct.dataclass
@@ -159,8 +160,9 @@ def update(
     critic_params = optax.apply_updates(state.critic_params, updates)
 
     def actor_loss_fn(params):
-        q_pi = critic.apply(critic_params, batch.obs, actor.apply(params, batch.obs))
-        return -_weighted_mean(weight, q_pi)
+        mu = actor.apply(params, batch.obs)
+        q_pi = critic.apply(critic_params, batch.obs, mu)
+        return _weighted_mean(weight, config.action_l2 * jnp.mean(mu ** 2, axis=-1) - q_pi)
 
     actor_loss, grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
     updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
