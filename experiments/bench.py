@@ -1,7 +1,7 @@
 """Throughput benchmarks.
 
     python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
-    python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200]
+    python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -100,7 +100,8 @@ def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
 
 def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: int,
                 overrides: Sequence[str] = (), tree: str | None = None,
-                profile_dir: str | None = None, hlo_dir: str | None = None) -> list[dict]:
+                profile_dir: str | None = None, hlo_dir: str | None = None,
+                devices: int | None = None) -> list[dict]:
     from experiments.train import apply_overrides
     from ldsc_jax.agents.config import LDSCConfig
     from ldsc_jax.train import make_train
@@ -108,7 +109,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
     config = apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), overrides)
     rows = []
     for seeds in seed_counts:
-        trainer = make_train(config, seeds, chunk_steps=steps)
+        trainer = make_train(config, seeds, chunk_steps=steps, devices=devices)
         state = trainer.init(jax.random.PRNGKey(0))
         t0 = time.perf_counter()
         state, _ = trainer.train_chunk(state)
@@ -129,13 +130,13 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         env_fn, _, _ = env_programs(trainer.env, seeds, steps)
         _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
         stats = jax.devices()[0].memory_stats() or {}
-        row = dict(map=trainer.env.name, method=method, seeds=seeds, steps=steps,
+        row = dict(map=trainer.env.name, method=method, seeds=seeds, devices=trainer.devices, steps=steps,
                    env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt, device=_device_name())
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
-        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5}: {row['env_steps_per_s']:>10,.0f} env steps/s | "
+        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): {row['env_steps_per_s']:>10,.0f} env steps/s | "
               f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}", flush=True)
         del state
@@ -161,6 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
     p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
+    from experiments.train import add_device_args
+    add_device_args(p_train)
     args = parser.parse_args(argv)
     if args.what == "train":
         return _main_train(args)
@@ -188,9 +191,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_train(args) -> int:
-    from experiments.train import BadInput, apply_overrides, validate_config
+    from experiments.train import BadInput, apply_overrides, device_args, validate_config
     from ldsc_jax.agents.config import LDSCConfig
     try:
+        devices = device_args(args)
         counts = [int(b) for b in args.seeds.split(",") if b]
         if not counts or min(counts) < 1 or args.steps < 1:
             raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer")
@@ -199,7 +203,8 @@ def _main_train(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"device {_device_name()}, jax {jax.__version__}")
-    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree, args.profile, args.hlo)
+    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree, args.profile, args.hlo,
+                       devices)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

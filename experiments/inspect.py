@@ -33,7 +33,6 @@ def load(path: Path, step: int | None = None):
     """(trainer, state, meta) restored from a checkpoint directory."""
     import dataclasses
 
-    import jax
     from ldsc_jax.checkpoint import Checkpoints
     from ldsc_jax.train import make_train
 
@@ -52,8 +51,7 @@ def load(path: Path, step: int | None = None):
         tree.write_text(meta["tree_json"])
         config = dataclasses.replace(config, tree=str(tree))
     trainer = make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"])
-    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    state, meta = ckpt.restore(like, step)
+    state, meta = ckpt.restore(trainer.abstract_state(), step)
     ckpt.close()
     return trainer, state, meta
 

@@ -4,6 +4,7 @@
     python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
     python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
+    python -m experiments.sweep --preset paper --devices 4          # 2 of the 8 seeds on each of 4 GPUs
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
@@ -24,7 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from experiments.train import BadInput, EXIT_BAD_INPUT, RunSpec, apply_overrides, run, validate_config
+from experiments.train import (BadInput, EXIT_BAD_INPUT, RunSpec, add_device_args, apply_overrides, device_args,
+                               run, validate_config)
 
 METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 PAPER = {  # Table I of the paper: success rate %, time
@@ -98,10 +100,13 @@ def validate(sweep: SweepConfig) -> None:
             validate_config(run_config(sweep, map_name, method))
 
 
-def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True) -> list[dict[str, Any]]:
-    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries."""
+def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
+              devices: int | None = None) -> list[dict[str, Any]]:
+    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
+    `devices`: how many devices share each run's seeds (None: all)."""
+    import jax
     out.mkdir(parents=True, exist_ok=True)
-    if not resume:
+    if not resume and jax.process_index() == 0:
         (out / "sweep.json").write_text(json.dumps(dataclasses.asdict(sweep), indent=2))
     summaries = []
     for map_name in sweep.maps:
@@ -113,8 +118,9 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
             config = run_config(sweep, map_name, method)
             summaries.append(run(config, run_spec(sweep, map_name), run_dir,
                                  resume=(run_dir / "config.json").exists(), progress=progress,
-                                 desc=f"{Path(map_name).stem}/{method}"))
-    write_results(out, sweep)
+                                 desc=f"{Path(map_name).stem}/{method}", devices=devices))
+    if jax.process_index() == 0:
+        write_results(out, sweep)
     return summaries
 
 
@@ -216,7 +222,9 @@ def _csv(text: str) -> tuple[str, ...]:
     return tuple(t for t in (s.strip() for s in text.split(",")) if t)
 
 
-def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, bool]:
+def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, bool, int | None]:
+    """(settings, out, resume, progress, devices); devices (None: all) is not saved with the
+    sweep, so a sweep resumes on any device count."""
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
@@ -238,13 +246,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_device_args(p)
     args = p.parse_args(argv)
+    devices = device_args(args)
     out = Path(args.out or f"runs/sweep-{args.preset}")
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
         saved = json.loads((out / "sweep.json").read_text())
-        return _from_dict(saved), out, True, not args.no_progress
+        return _from_dict(saved), out, True, not args.no_progress, devices
     if out.exists() and any(out.iterdir()):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
     sweep = PRESETS[args.preset]
@@ -262,7 +272,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
              if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.set is not None:
         given["overrides"] = tuple(args.set)
-    return dataclasses.replace(sweep, **given), out, False, not args.no_progress
+    return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices
 
 
 def _from_dict(data: dict[str, Any]) -> SweepConfig:
@@ -275,7 +285,7 @@ def _from_dict(data: dict[str, Any]) -> SweepConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        sweep, out, resume, progress = parse_args(argv)
+        sweep, out, resume, progress, devices = parse_args(argv)
         validate(sweep)
     except BadInput as err:
         print(f"error: {err}", file=sys.stderr)
@@ -283,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    sweep_run(sweep, out, resume=resume, progress=progress)
+    sweep_run(sweep, out, resume=resume, progress=progress, devices=devices)
     print((out / "results.md").read_text())
     print(f"results in {out}/ (results.md, results.csv, reward_curves.png, one folder per run)")
     return 0

@@ -2,6 +2,7 @@
 
     python -m experiments.train --map point_maze --seeds 8 --episodes 500 --out runs/pm
     python -m experiments.train --out runs/pm --resume          # continue an interrupted run
+    python -m experiments.train --seeds 8 --devices 2 --out runs/pm2   # 4 seeds on each of 2 devices
 
 Writes into --out: config.json, episodes.jsonl (one row per seed and episode),
 evals.jsonl (greedy evaluations), summary.json, and checkpoints/ (orbax).
@@ -119,32 +120,35 @@ class RunSpec:
 
 
 def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
-        stop_after_chunks: int | None = None, desc: str | None = None) -> dict[str, Any]:
-    """Train (or resume) one run into `out`; returns the summary. `stop_after_chunks`
-    simulates an interruption (for tests)."""
+        stop_after_chunks: int | None = None, desc: str | None = None,
+        devices: int | None = None) -> dict[str, Any]:
+    """Train (or resume) one run into `out`; returns the summary. `devices`: how many
+    devices share the seeds (None: all; not part of the run, so a run resumes on any
+    count). `stop_after_chunks` simulates an interruption (for tests)."""
     import jax
     from ldsc_jax.checkpoint import Checkpoints
+    from ldsc_jax.sharding import to_host
     from ldsc_jax.train import make_train
 
     out.mkdir(parents=True, exist_ok=True)
-    trainer = make_train(config, spec.seeds, spec.chunk_steps)
+    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     ckpt = Checkpoints(out / "checkpoints")
     state = trainer.init(jax.random.PRNGKey(spec.base_seed))
     chunk, wall = 0, 0.0
     if resume and ckpt.latest_step() is not None:
-        state, meta = ckpt.restore(state)
+        state, meta = ckpt.restore(trainer.abstract_state())
         chunk, wall = meta["chunk"], meta["wall_s"]
         _truncate_jsonl(out / "episodes.jsonl", chunk)
         _truncate_jsonl(out / "evals.jsonl", chunk)
-    else:
+    elif _primary():
         (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
                                                      "run": dataclasses.asdict(spec)}, indent=2))
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
     while True:
-        episodes = np.asarray(state.episodes)
-        steps = int(np.asarray(state.env_steps)[0])
+        episodes, env_steps = to_host((state.episodes, state.env_steps))
+        steps = int(env_steps[0])
         if episodes.min() >= spec.episodes or steps >= spec.max_steps:
             break
         if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
@@ -164,17 +168,18 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
         if chunk % spec.eval_every == 0:
             ev = evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes)
             _append_jsonl(out / "evals.jsonl", [dict(chunk=chunk, env_steps=steps + spec.chunk_steps,
-                                                     episodes=np.asarray(state.episodes).tolist(), **ev)])
+                                                     episodes=to_host(state.episodes).tolist(), **ev)])
         if chunk % spec.checkpoint_every == 0:
             ckpt.save(chunk, state, _meta(config, spec, chunk, wall))
+        episodes, env_steps = to_host((state.episodes, state.env_steps))
         if bar is None and (chunk % 10 == 0 or chunk == 1):
             recent = [r["success"] for r in rows]
-            print(f"chunk {chunk} steps/seed {int(np.asarray(state.env_steps)[0])} episodes(min) "
-                  f"{int(np.asarray(state.episodes).min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
+            print(f"chunk {chunk} steps/seed {int(env_steps[0])} episodes(min) "
+                  f"{int(episodes.min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
                   f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}", flush=True)
         if bar is not None:
             recent = [r["success"] for r in rows]
-            bar.update(int(np.asarray(state.episodes).min()) - bar.n)
+            bar.update(int(episodes.min()) - bar.n)
             bar.set_postfix(success=f"{np.mean(recent):.2f}" if recent else "-",
                             steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}")
     if bar is not None:
@@ -183,13 +188,14 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     if chunk not in ckpt.all_steps():
         ckpt.save(chunk, state, _meta(config, spec, chunk, wall))
     ckpt.close()
-    summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, chunks=chunk,
-                   env_steps_per_seed=int(np.asarray(state.env_steps)[0]),
-                   episodes_per_seed=np.asarray(state.episodes).tolist(), train_wall_s=wall,
-                   final_eval=final)
+    episodes, env_steps = to_host((state.episodes, state.env_steps))
+    summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, devices=trainer.devices,
+                   chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
+                   train_wall_s=wall, final_eval=final)
     if hasattr(state, "options"):
-        summary["options_in_use"] = np.asarray(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
+    if _primary():
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 
@@ -215,7 +221,16 @@ def _meta(config, spec, chunk, wall) -> dict[str, Any]:
                 tree_json=Path(tree).read_text() if tree else None)
 
 
+def _primary() -> bool:
+    """Whether this process writes the logs (all of them do under jax.distributed, which
+    would duplicate rows; orbax coordinates the checkpoint writes itself)."""
+    import jax
+    return jax.process_index() == 0
+
+
 def _append_jsonl(path: Path, rows: list[dict]) -> None:
+    if not _primary():
+        return
     with path.open("a") as f:
         for r in rows:
             f.write(json.dumps(r) + "\n")
@@ -223,7 +238,7 @@ def _append_jsonl(path: Path, rows: list[dict]) -> None:
 
 def _truncate_jsonl(path: Path, chunk: int) -> None:
     """Drop rows written after checkpoint `chunk`: resuming regenerates them identically."""
-    if not path.exists():
+    if not path.exists() or not _primary():
         return
     keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["chunk"] <= chunk]
     tmp = path.with_suffix(".tmp")
@@ -257,9 +272,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_device_args(p)
     args = p.parse_args(argv)
     out = Path(args.out)
     try:
+        devices = device_args(args)
         if args.resume:
             if not (out / "config.json").exists():
                 raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
@@ -283,9 +300,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress)
-    print(json.dumps({k: summary[k] for k in ("map", "seeds", "env_steps_per_seed", "train_wall_s", "final_eval")}))
+    summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress, devices=devices)
+    print(json.dumps({k: summary[k] for k in ("map", "seeds", "devices", "env_steps_per_seed", "train_wall_s",
+                                              "final_eval")}))
     return 0
+
+
+def add_device_args(p: argparse.ArgumentParser) -> None:
+    """--devices and --distributed, shared by train, sweep and bench train."""
+    p.add_argument("--devices", default=None, metavar="N",
+                   help="devices that share the seeds (default: every visible device; fewer if N does "
+                        "not divide the seed count)")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize() first (run the same command on "
+                        "every host; --devices then counts the devices of all hosts)")
+
+
+def device_args(args) -> int | None:
+    """Start jax.distributed if asked (before anything touches a device), then check --devices
+    (None: all). BadInput for a count that is not a positive integer or exceeds the devices."""
+    import jax
+    if args.distributed:
+        jax.distributed.initialize()
+    if args.devices is None:
+        return None
+    from ldsc_jax.sharding import available_devices
+    try:
+        n = int(args.devices)
+    except ValueError:
+        raise BadInput(f"--devices {args.devices!r}: expected a positive integer (a device count)") from None
+    available = available_devices()
+    if not 1 <= n <= available:
+        raise BadInput(f"--devices {n}: must be between 1 and the {available} visible "
+                       f"{jax.devices()[0].platform} device{'s' if available > 1 else ''}")
+    return n
 
 
 def validate_config(config) -> None:

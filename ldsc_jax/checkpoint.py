@@ -5,6 +5,11 @@ option table, classifier, env state, RNG key and counter of every seed) and `met
 resolved config, the chunk index and whatever progress the caller records), so a
 checkpoint can be inspected or resumed without the original config file. Saves are atomic
 (orbax writes to a temporary directory and renames it) and only the last few are kept.
+
+A state sharded over devices is saved as one array per leaf (each device writes its seeds)
+and restored onto whatever sharding the caller asks for, so a checkpoint made on N devices
+restores on M: pass `trainer.abstract_state()` (ShapeDtypeStructs carrying the target
+`sharding=`) or a live state on the target devices as `like`, or give `sharding`.
 """
 
 from __future__ import annotations
@@ -43,13 +48,21 @@ class Checkpoints:
             raise FileNotFoundError(f"{self.directory}: no checkpoint found")
         return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
-    def restore(self, like: Any, step: int | None = None) -> tuple[Any, dict[str, Any]]:
-        """The state (shaped like `like`, e.g. a fresh `init` or its `jax.eval_shape`) and meta."""
+    def restore(self, like: Any, step: int | None = None,
+                sharding: jax.sharding.Sharding | None = None) -> tuple[Any, dict[str, Any]]:
+        """The state (shaped like `like`: a fresh `init`, `trainer.abstract_state()` or a
+        `jax.eval_shape`) and meta. Each leaf lands on `sharding` if given, else on the
+        sharding `like`'s leaf carries, else on the default device."""
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"{self.directory}: no checkpoint found")
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_flat(like))
-        out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+        if sharding is None:
+            single = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+            place = lambda x: getattr(x, "sharding", None) or single
+        else:
+            place = lambda x: sharding
+        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=place(x)), like)
+        out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_to_flat(like)),
                                                                  meta=ocp.args.JsonRestore()))
         return _from_flat(out["state"], like), out["meta"]
 
@@ -65,6 +78,7 @@ def _to_flat(tree: Any) -> dict[str, Any]:
 
 def _from_flat(flat: dict[str, Any], like: Any) -> Any:
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
-    leaves = [flat[jax.tree_util.keystr(path)] if leaf.size > 0 else jnp.zeros(leaf.shape, leaf.dtype)
+    leaves = [flat[jax.tree_util.keystr(path)] if leaf.size > 0
+              else jnp.zeros(leaf.shape, leaf.dtype, device=getattr(leaf, "sharding", None))
               for path, leaf in paths]
     return jax.tree_util.tree_unflatten(treedef, leaves)

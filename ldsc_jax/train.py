@@ -4,6 +4,10 @@
     state = trainer.init(jax.random.PRNGKey(0))
     state, episodes = trainer.train_chunk(state)        # all seeds advance chunk_steps env steps
     report = trainer.evaluate(state)                    # greedy, noise-free, per seed
+
+The seed axis is split over `devices` devices (default: all, see `ldsc_jax.sharding`):
+each device runs the same per-seed program on its seeds, and the state stays sharded
+between calls. The result does not depend on the device count.
 """
 
 from __future__ import annotations
@@ -14,12 +18,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec as P
 
 import envs_mjx
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
 from ldsc_jax.agents.option_critic import OptionCritic
 from ldsc_jax.agents.types import StepInfo
+from ldsc_jax.sharding import AXIS, devices_for, per_device, seed_mesh, seed_sharding, to_host
 
 
 @dataclasses.dataclass
@@ -42,20 +48,28 @@ class EpisodeLog:
 
 
 class Trainer:
-    """The compiled programs of one (config, n_seeds): `init`, `train_chunk`, `evaluate`."""
+    """The compiled programs of one (config, n_seeds, devices): `init`, `train_chunk`, `evaluate`.
 
-    def __init__(self, config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000):
+    `devices`: how many devices share the seeds (None: every device; fewer when that count
+    does not divide n_seeds, see `sharding.devices_for`)."""
+
+    def __init__(self, config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None):
         self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
+        self.devices = devices_for(n_seeds, devices)
+        self.mesh = seed_mesh(self.devices)
+        self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
         self.tree = load_env_tree(self.env, config.tree) if config.method == "ldsc" else None
         if config.method == "option_critic":
             self.agent = OptionCritic(config.option_critic, self.env)
         else:
             self.agent = LDSC(config, self.env, self.tree)
-        self._init = jax.jit(jax.vmap(self.agent.init))
-        self._chunk = jax.jit(self._train_chunk, donate_argnums=0)
-        self._structural = jax.jit(jax.vmap(self.agent.structural_update), donate_argnums=0)
-        self._evaluate = jax.jit(self._evaluate_impl)
+        # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
+        seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
+        self._init = per_device(jax.vmap(self.agent.init), mesh, seeds, seeds)
+        self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
+        self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
+        self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P()), seeds)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
@@ -63,21 +77,31 @@ class Trainer:
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(first_seed + jnp.arange(self.n_seeds))
         return self._init(keys)
 
+    def abstract_state(self) -> LDSCState:
+        """Shapes, dtypes and this trainer's shardings of the state, without computing it
+        (what `Checkpoints.restore` needs to place a checkpoint on these devices)."""
+        like = jax.eval_shape(self.init, jax.random.PRNGKey(0))
+        return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), like)
+
+    def shard(self, state: LDSCState) -> LDSCState:
+        """`state` on this trainer's devices (a no-op for a state that is already there)."""
+        return jax.device_put(state, self.sharding)
+
     def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
         step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))
         return jax.lax.scan(lambda s, _: step(s), state, None, length=self.chunk_steps)
 
     def train_chunk(self, state: LDSCState) -> tuple[LDSCState, EpisodeLog]:
         """Advance every seed `chunk_steps` env steps, then do any pending structural work."""
-        start_steps = np.asarray(state.env_steps)
-        start_episodes = np.asarray(state.episodes)
+        state = self.shard(state)
+        start_steps, start_episodes = to_host((state.env_steps, state.episodes))
         state, info = self._chunk(state)
         if bool(jnp.any(self.agent.pending_structural(state))):
             state = self._structural(state)
         return state, self._episodes(info, start_steps, start_episodes)
 
     def _episodes(self, info: StepInfo, start_steps, start_episodes) -> EpisodeLog:
-        info = jax.device_get(info)
+        info = to_host(info)
         t, s = np.nonzero(info.episode_done)            # [T, seeds] -> rows
         order = np.lexsort((t, s))
         t, s = t[order], s[order]
@@ -116,12 +140,12 @@ class Trainer:
     def evaluate(self, state: LDSCState, key: jax.Array | None = None) -> dict[str, np.ndarray]:
         """One greedy, noise-free episode per seed: success, steps, return (and the path)."""
         key = jax.random.PRNGKey(12345) if key is None else key
-        out, (xy, option, subgoal) = jax.device_get(self._evaluate(state, key))
+        out, (xy, option, subgoal) = to_host(self._evaluate(self.shard(state), key))
         return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached,
                     xy=xy, option=option, subgoal=subgoal)
 
 
-def make_train(config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000) -> Trainer:
+def make_train(config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use)."""
-    return Trainer(config, n_seeds, chunk_steps)
+    return Trainer(config, n_seeds, chunk_steps, devices)

@@ -112,8 +112,8 @@ def test_bad_tree_and_layout_files_exit_2(tmp_path, capsys):
 def test_config_file_and_overrides_resolve(tmp_path):
     cfg = tmp_path / "sweep.json"
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
-    sweep, out, resume, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
-    assert (sweep.seeds, sweep.methods, sweep.episodes, resume) == (5, ("ddpg",), 7, False)
+    sweep, out, resume, _, devices = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
+    assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
     paper = sweep_mod.PRESETS["paper"]
     assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
     config = train_mod.apply_overrides(sweep_mod.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
