@@ -66,16 +66,21 @@ class Trainer:
             self.agent = LDSC(config, self.env, self.tree)
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
-        self._init = per_device(jax.vmap(self.agent.init), mesh, seeds, seeds)
+        self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
         self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
         self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P()), seeds)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
-        seed i starts the same whether it runs alone or in a batch."""
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(first_seed + jnp.arange(self.n_seeds))
-        return self._init(keys)
+        seed i starts the same whether it runs alone or in a batch, on any number of devices."""
+        return self._init(key, jnp.int32(first_seed))
+
+    def _init_impl(self, key: jax.Array, first_seed: jax.Array) -> LDSCState:
+        """The seeds of this device: the block at its position along the mesh."""
+        local = self.n_seeds // self.devices
+        seeds = first_seed + jax.lax.axis_index(AXIS) * local + jnp.arange(local)
+        return jax.vmap(lambda i: self.agent.init(jax.random.fold_in(key, i)))(seeds)
 
     def abstract_state(self) -> LDSCState:
         """Shapes, dtypes and this trainer's shardings of the state, without computing it
