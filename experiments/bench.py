@@ -136,7 +136,8 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt, device=_device_name())
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
-        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): {row['env_steps_per_s']:>10,.0f} env steps/s | "
+        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
+              f"{row['env_steps_per_s']:>10,.0f} env steps/s | "
               f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}", flush=True)
         del state

@@ -133,16 +133,18 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     out.mkdir(parents=True, exist_ok=True)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     ckpt = Checkpoints(out / "checkpoints")
-    state = trainer.init(jax.random.PRNGKey(spec.base_seed))
     chunk, wall = 0, 0.0
     if resume and ckpt.latest_step() is not None:
+        # Onto this trainer's devices, whatever the count the checkpoint was saved from.
         state, meta = ckpt.restore(trainer.abstract_state())
         chunk, wall = meta["chunk"], meta["wall_s"]
         _truncate_jsonl(out / "episodes.jsonl", chunk)
         _truncate_jsonl(out / "evals.jsonl", chunk)
-    elif _primary():
-        (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
-                                                     "run": dataclasses.asdict(spec)}, indent=2))
+    else:
+        state = trainer.init(jax.random.PRNGKey(spec.base_seed))
+        if _primary():
+            (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
+                                                         "run": dataclasses.asdict(spec)}, indent=2))
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0

@@ -65,15 +65,11 @@ def seed_sharding(mesh: Mesh, axis: int = 0) -> NamedSharding:
     return NamedSharding(mesh, P(*([None] * axis), AXIS))
 
 
-def replicated(mesh: Mesh) -> NamedSharding:
-    """Every device holds the whole value (keys and scalars without a seed axis)."""
-    return NamedSharding(mesh, P())
-
-
 def per_device(fn: Callable, mesh: Mesh, in_specs: Any, out_specs: Any, donate_argnums=()) -> Callable:
     """`jax.jit(shard_map(fn))`: each device runs `fn` on its block of seeds, without
     communication; inputs and outputs are laid out by `in_specs` and `out_specs`
-    (PartitionSpecs, pytree prefixes of the arguments and results)."""
+    (PartitionSpecs, pytree prefixes of the arguments and results; `P()` for a value every
+    device gets whole, such as a key without a seed axis)."""
     named = lambda specs: jax.tree.map(lambda p: NamedSharding(mesh, p), specs,
                                        is_leaf=lambda x: isinstance(x, P))
     # check_vma=False: the body has no collectives to check, and MJX's solver mixes

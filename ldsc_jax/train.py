@@ -7,7 +7,8 @@
 
 The seed axis is split over `devices` devices (default: all, see `ldsc_jax.sharding`):
 each device runs the same per-seed program on its seeds, and the state stays sharded
-between calls. The result does not depend on the device count.
+between calls. The device count changes the results only by float rounding (README,
+"Several GPUs").
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
 from ldsc_jax.agents.option_critic import OptionCritic
 from ldsc_jax.agents.types import StepInfo
-from ldsc_jax.sharding import AXIS, devices_for, per_device, seed_mesh, seed_sharding, to_host
+from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
 
 
 @dataclasses.dataclass
@@ -85,8 +86,7 @@ class Trainer:
     def abstract_state(self) -> LDSCState:
         """Shapes, dtypes and this trainer's shardings of the state, without computing it
         (what `Checkpoints.restore` needs to place a checkpoint on these devices)."""
-        like = jax.eval_shape(self.init, jax.random.PRNGKey(0))
-        return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), like)
+        return abstract(jax.eval_shape(self.init, jax.random.PRNGKey(0)), self.sharding)
 
     def shard(self, state: LDSCState) -> LDSCState:
         """`state` on this trainer's devices (a no-op for a state that is already there)."""

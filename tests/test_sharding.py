@@ -116,7 +116,8 @@ def test_bad_devices_value_exits_2_naming_the_flag(tmp_path, capsys, program, va
         rc = bench.main(["train", "--devices", value])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: --devices") and err.count("\n") == 1, err
-    assert ("positive integer" in err) if value in ("many", "1.5") else (f"between 1 and the {jax.device_count()}" in err)
+    expected = "positive integer" if value in ("many", "1.5") else f"between 1 and the {jax.device_count()}"
+    assert expected in err
     assert not out.exists()
 
 
