@@ -57,14 +57,12 @@ def load_trainer(path: Path, step: int | None = None):
 
 
 def load(path: Path, step: int | None = None):
-    """(trainer, state, meta) restored from a checkpoint directory."""
-    import jax
+    """(trainer, state, meta) restored from a checkpoint directory, onto this machine's devices."""
     from ldsc_jax.checkpoint import Checkpoints
 
     trainer, _ = load_trainer(path, step)
     ckpt = Checkpoints(checkpoint_dir(path))
-    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    state, meta = ckpt.restore(like, step)
+    state, meta = ckpt.restore(trainer.abstract_state(), step)
     ckpt.close()
     return trainer, state, meta
 
