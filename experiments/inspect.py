@@ -56,15 +56,21 @@ def load_trainer(path: Path, step: int | None = None):
     return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"]), meta
 
 
-def load(path: Path, step: int | None = None):
-    """(trainer, state, meta) restored from a checkpoint directory, onto this machine's devices."""
+def restore_state(trainer, path: Path, step: int | None = None):
+    """(state, meta) of the run checkpointed at `path`, whose trainer is `trainer` (from
+    `load_trainer`), onto this machine's devices."""
     from ldsc_jax.checkpoint import Checkpoints
 
-    trainer, _ = load_trainer(path, step)
     ckpt = Checkpoints(checkpoint_dir(path))
     state, meta = ckpt.restore(trainer.abstract_state(), step)
     ckpt.close()
-    return trainer, state, meta
+    return state, meta
+
+
+def load(path: Path, step: int | None = None):
+    """(trainer, state, meta) restored from a checkpoint directory, onto this machine's devices."""
+    trainer, _ = load_trainer(path, step)
+    return (trainer, *restore_state(trainer, path, step))
 
 
 def _is_known_map(name: str) -> bool:
@@ -121,13 +127,11 @@ def tree_values(trainer, state, seed: int) -> list[str]:
     for t, task in enumerate(tree.tasks):
         if len(tree.tasks) > 1:
             lines.append(f"  task {t}: {task.instruction}")
-        children: dict[frozenset, list[str]] = {}
-        for plan in task.plans:
-            for k, step in enumerate(plan):
-                children.setdefault(frozenset(plan[:k]), [])
-                if step not in children[frozenset(plan[:k])]:
-                    children[frozenset(plan[:k])].append(step)
-        for node, nxt in children.items():
+        nodes, edges = tree.task_graph(t)
+        for n, node in enumerate(nodes):
+            nxt = [e.subgoal for e in edges if e.parent == n]
+            if not nxt:
+                continue
             flags = np.array([name in node for name in names], np.float32)
             last = [o.pos for o in env.spec.objects if o.name in node]
             xy = last[-1] if last else env.spec.starts[0]

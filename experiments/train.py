@@ -54,10 +54,7 @@ def apply_overrides(config, overrides: Sequence[str]):
         if "=" not in item:
             raise BadInput(f"--set {item!r}: expected KEY=VALUE, e.g. --set gestation=3")
         key, raw = item.split("=", 1)
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
+        value = _json_or_text(raw)
         try:
             config = _replace_path(config, key.split("."), tuple(value) if isinstance(value, list) else value, item)
         except (TypeError, ValueError) as err:
@@ -85,8 +82,7 @@ def _coerce(current, value, item: str):
         return value
     if isinstance(current, tuple):
         if isinstance(value, str):
-            value = tuple(json.loads(v) if v.strip().lstrip("-").replace(".", "", 1).isdigit() else v.strip()
-                          for v in value.strip("()[]").split(",") if v.strip())
+            value = tuple(_json_or_text(v.strip()) for v in value.strip("()[]").split(",") if v.strip())
         if not isinstance(value, tuple) or not all(_same_kind(current[0] if current else v, v) for v in value):
             kind = type(current[0]).__name__ if current else "value"
             raise BadInput(f"--set {item!r}: expected a list of {kind}s, e.g. [{', '.join(map(str, current))}]")
@@ -95,6 +91,14 @@ def _coerce(current, value, item: str):
         name = type(current).__name__
         raise BadInput(f"--set {item!r}: expected {'an' if name[0] in 'aeiou' else 'a'} {name}, e.g. {current!r}")
     return float(value) if isinstance(current, float) else value
+
+
+def _json_or_text(text: str):
+    """`text` decoded as JSON (a number, list, true, null...), or the text itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def _same_kind(current, value) -> bool:
@@ -132,10 +136,10 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     from ldsc_jax.train import make_train
 
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
-    resuming = resume and (out / "checkpoints").is_dir() and Checkpoints(out / "checkpoints").latest_step() is not None
+    resuming = resume and _has_checkpoint(out / "checkpoints")
     transferring = bool(spec.init_from) and not resuming
     if transferring:       # before any compile or write: a checkpoint that does not fit changes nothing
-        check_init_from(trainer, Path(spec.init_from))
+        old_trainer = check_init_from(trainer, Path(spec.init_from))
     transfer = None
     out.mkdir(parents=True, exist_ok=True)
     ckpt = Checkpoints(out / "checkpoints")
@@ -149,7 +153,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     else:
         state = trainer.init(jax.random.PRNGKey(spec.base_seed))
         if transferring:
-            state, transfer = init_from(trainer, state, Path(spec.init_from))
+            state, transfer = init_from(trainer, state, Path(spec.init_from), old_trainer)
         if _primary():
             (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
                                                          "run": dataclasses.asdict(spec)}, indent=2))
@@ -211,22 +215,27 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     return summary
 
 
-def check_init_from(trainer, path: Path) -> None:
-    """BadInput unless the run checkpointed at `path` has options that fit `trainer`'s run."""
+def check_init_from(trainer, path: Path):
+    """The trainer of the run checkpointed at `path` (no state is read), or BadInput unless
+    its options fit `trainer`'s run."""
     from experiments.inspect import load_trainer
     from ldsc_jax.transfer import TransferError, check_transfer
     try:
-        check_transfer(trainer, load_trainer(path)[0])
+        old_trainer = load_trainer(path)[0]
+        check_transfer(trainer, old_trainer)
     except (TransferError, FileNotFoundError) as err:
         raise BadInput(f"--init-from {path}: {err}") from None
+    return old_trainer
 
 
-def init_from(trainer, state, path: Path):
-    """`state` with the options of the run checkpointed at `path` (see ldsc_jax.transfer)."""
-    from experiments.inspect import load
-    from ldsc_jax.transfer import transfer_options
-    old_trainer, old_state, _ = load(path)
-    return transfer_options(trainer, state, old_trainer, old_state)
+def init_from(trainer, state, path: Path, old_trainer=None):
+    """`state` with the options of the run checkpointed at `path` (see ldsc_jax.transfer);
+    `old_trainer`: what `check_init_from` returned for it, if already called."""
+    from experiments.inspect import restore_state
+    from ldsc_jax.transfer import graft_options
+    old_trainer = old_trainer or check_init_from(trainer, path)
+    old_state, _ = restore_state(old_trainer, path)
+    return graft_options(trainer, state, old_trainer, old_state)
 
 
 def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:
@@ -354,9 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def check_checkpoint(path: Path, flag: str) -> None:
     """A run directory (or checkpoints/ folder) holding at least one checkpoint, or BadInput."""
-    directory = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-    steps = [p for p in directory.iterdir() if p.name.isdigit()] if directory.is_dir() else []
-    if not steps:
+    if not _has_checkpoint(path / "checkpoints" if (path / "checkpoints").is_dir() else path):
         raise BadInput(f"{flag} {path}: no checkpoint found; give the --out directory of a finished or "
                        "interrupted run (it holds checkpoints/)")
 
@@ -389,6 +396,11 @@ def device_args(args) -> int | None:
         raise BadInput(f"--devices {n}: must be between 1 and the {available} visible "
                        f"{jax.devices()[0].platform} device{'s' if available > 1 else ''}")
     return n
+
+
+def _has_checkpoint(directory: Path) -> bool:
+    """Whether `directory` holds a finished orbax checkpoint step (a folder named by its number)."""
+    return directory.is_dir() and any(p.name.isdigit() for p in directory.iterdir())
 
 
 def validate_config(config) -> None:

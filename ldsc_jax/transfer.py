@@ -1,6 +1,7 @@
 """Option transfer: start a run with the options a previous run discovered.
 
     state, report = transfer_options(new_trainer, new_state, old_trainer, old_state)
+    check_transfer(new_trainer, old_trainer); ...; graft_options(...)   # check before any work
 
 What moves, per subgoal the old run's tree (or chain) covered: every option slot (DDPG
 learner with its optimiser, initiation classifier, examples, counters, chain frontier), and
@@ -27,6 +28,11 @@ class TransferError(ValueError):
 def transfer_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, dict[str, Any]]:
     """`new_state` with the old run's options (and values where they fit); and what moved."""
     check_transfer(new_trainer, old_trainer)
+    return graft_options(new_trainer, new_state, old_trainer, old_state)
+
+
+def graft_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, dict[str, Any]]:
+    """`transfer_options` for two runs that `check_transfer` has already accepted."""
     new, old = new_trainer.agent, old_trainer.agent
     n_old = int(np.asarray(old_state.env_steps).shape[0])
     n_new = int(np.asarray(new_state.env_steps).shape[0])
@@ -73,7 +79,6 @@ _SLOT_FIELDS = ("created", "trained", "hits", "init_execs", "needs_fit", "exampl
 
 def check_transfer(new_trainer, old_trainer) -> None:
     """Raise TransferError unless the old run's options fit the new run (no state needed)."""
-    new, old = new_trainer.agent, old_trainer.agent
     for trainer, role in ((new_trainer, "this run"), (old_trainer, "the checkpoint's run")):
         if trainer.config.method not in ("ldsc", "dsc", "ddpg"):
             raise TransferError(f"{role} uses method {trainer.config.method!r}; option transfer works between "
@@ -82,11 +87,9 @@ def check_transfer(new_trainer, old_trainer) -> None:
     if tuple(new_names) != tuple(old_names):
         raise TransferError(f"the checkpoint's map has subgoals {list(old_names)} but this map has {list(new_names)}; "
                             "options transfer between maps with the same predicates in the same order")
-    if new.obs_size != old.obs_size:
-        raise TransferError(f"observation sizes differ ({old.obs_size} vs {new.obs_size})")
     key = jax.random.PRNGKey(0)
     shapes = lambda agent: [(x.shape[:1] + x.shape[2:]) for x in jax.tree.leaves(jax.eval_shape(agent.init, key).learners)]
-    if shapes(new) != shapes(old):
+    if shapes(new_trainer.agent) != shapes(old_trainer.agent):
         raise TransferError(f"the option learners' networks differ (ddpg.hidden {list(old_trainer.config.ddpg.hidden)} "
                             f"in the checkpoint, {list(new_trainer.config.ddpg.hidden)} here); use the same ddpg settings")
     old_c, new_c = old_trainer.config.example_capacity, new_trainer.config.example_capacity

@@ -191,6 +191,10 @@ class SubgoalTree:
         except ValueError:
             return -1
 
+    def task_graph(self, task: int) -> tuple[tuple[frozenset[str], ...], tuple[Edge, ...]]:
+        """Nodes and edges of task ``task``'s own plans (indices local to these nodes)."""
+        return _build_graph(self.tasks[task].plans)
+
     def children_of(self, node: int) -> tuple[Edge, ...]:
         return tuple(e for e in self.edges if e.parent == node)
 

@@ -1,8 +1,8 @@
 """The LDSC agent as pure functions over one seed's state (vmapped over seeds by the trainer).
 
 Three levels (paper Sec. IV): a subgoal DQN chooses among the next steps of the LLM's plans
-that the episode still follows, i.e. the children of its node of the subgoal tree (eq. 5-6); an option DQN chooses among the options of that
-subgoal available here (eq. 7-10); the chosen option's DDPG policy acts. Skill chaining
+that the episode still follows, i.e. the children of its node of the subgoal tree (eq. 5-6);
+an option DQN chooses among the options of that subgoal available here (eq. 7-10); the chosen option's DDPG policy acts. Skill chaining
 per subgoal grows the option table (see `options.py`); the rare structural work (fitting
 classifiers, creating options) runs in `structural_update`, between training chunks.
 """
