@@ -72,6 +72,9 @@ def _replace_path(obj, parts: list[str], value, item: str):
             raise BadInput(f"--set {item!r}: {parts[0]!r} is not a config section")
         value = _replace_path(child, parts[1:], value, item)
     else:
+        field = next(f for f in dataclasses.fields(obj) if f.name == parts[0])
+        if value is None and "None" in str(field.type):
+            return dataclasses.replace(obj, **{parts[0]: None})
         value = _coerce(getattr(obj, parts[0]), value, item)
     return dataclasses.replace(obj, **{parts[0]: value})
 
@@ -135,6 +138,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     from ldsc_jax.sharding import to_host
     from ldsc_jax.train import make_train
 
+    config = with_schedule_budget(config, spec)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     resuming = resume and _has_checkpoint(out / "checkpoints")
     transferring = bool(spec.init_from) and not resuming
@@ -215,6 +219,16 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     return summary
 
 
+def with_schedule_budget(config, spec: RunSpec):
+    """`config` with its exploration schedules stretched to the run's step budget (episodes x
+    the time limit, at most max_steps), unless it names `schedule_steps` itself."""
+    if config.schedule_steps is not None or config.method == "option_critic":
+        return config
+    import envs_mjx
+    time_limit = envs_mjx.make(config.map, time_limit=config.time_limit).time_limit
+    return dataclasses.replace(config, schedule_steps=min(spec.episodes * time_limit, spec.max_steps))
+
+
 def check_init_from(trainer, path: Path):
     """The trainer of the run checkpointed at `path` (no state is read), or BadInput unless
     its options fit `trainer`'s run."""
@@ -239,21 +253,17 @@ def init_from(trainer, state, path: Path, old_trainer=None):
 
 
 def evaluate(trainer, state, key, n_episodes: int) -> dict[str, Any]:
-    """Greedy evaluation: per seed, the success rate, mean steps and return over `n_episodes`
-    of every task; with several tasks also `by_task`, the same per task (overall = task mean)."""
-    import jax
-    per_task = []
-    for task in range(trainer.n_tasks):
-        task_key = key if trainer.n_tasks == 1 else jax.random.fold_in(key, task)
-        succ, steps, ret = [], [], []
-        for i in range(n_episodes):
-            ev = trainer.evaluate(state, jax.random.fold_in(task_key, i), task=task)
-            succ.append(ev["success"]), steps.append(ev["steps"]), ret.append(ev["episode_return"])
-        per_task.append(dict(success_rate=np.mean(succ, 0), steps=np.mean(steps, 0), episode_return=np.mean(ret, 0)))
-    out = {k: np.mean([t[k] for t in per_task], 0).tolist() for k in per_task[0]}
+    """Greedy evaluation, `n_episodes` episodes of every task per seed in one compiled program:
+    per seed the success rate, mean steps (failures at the time limit) and return; with several
+    tasks also `by_task`, the same per task (overall = task mean)."""
+    ev = trainer.evaluate_many(state, key, n_episodes)          # [seeds, tasks, episodes]
+    per_task = dict(success_rate=ev["success"].mean(-1), steps=ev["steps"].mean(-1),
+                    episode_return=ev["episode_return"].mean(-1))
+    out = {k: v.mean(-1).tolist() for k, v in per_task.items()}
+    out["eval_episodes"] = n_episodes
     if trainer.n_tasks > 1:
-        out["by_task"] = [dict(task=i, instruction=name, **{k: v.tolist() for k, v in t.items()})
-                          for i, (name, t) in enumerate(zip(trainer.task_names, per_task))]
+        out["by_task"] = [dict(task=i, instruction=name, **{k: v[:, i].tolist() for k, v in per_task.items()})
+                          for i, name in enumerate(trainer.task_names)]
     return out
 
 

@@ -63,8 +63,9 @@ class RBFClassifier:
 
 def decision_function(clf: RBFClassifier, x: jax.Array) -> jax.Array:
     """Signed SVM score at points ``x [..., 2]``; returns shape ``[...]``."""
-    d2 = jnp.sum((x[..., None, :] - clf.support) ** 2, axis=-1)
-    return jnp.exp(-clf.gamma * d2) @ clf.coef - clf.offset
+    # |x - s|^2 = |x|^2 + |s|^2 - 2 x.s: no [..., support, 2] intermediate.
+    d2 = (jnp.sum(x ** 2, -1)[..., None] + jnp.sum(clf.support ** 2, -1) - 2.0 * x @ clf.support.T)
+    return jnp.exp(-clf.gamma * jnp.maximum(d2, 0.0)) @ clf.coef - clf.offset
 
 
 def predict(clf: RBFClassifier, x: jax.Array) -> jax.Array:
@@ -217,3 +218,12 @@ def fit_initiation(
     kept = mask & predict(two_class, jnp.where(mask[:, None], X, 0.0))
     refined = jnp.where(has_neg & jnp.any(kept), kept, pos)
     return fit_one_class(X, refined, config)
+
+
+def predict_many(clf: RBFClassifier, x: jax.Array, block: int = 2048) -> jax.Array:
+    """`predict` on many points ``x [N, 2]``, ``block`` points at a time, so the [N, support]
+    kernel matrix is never held whole (a replay of 100,000 positions, say)."""
+    n = x.shape[0]
+    pad = (-n) % block
+    blocks = jnp.pad(x, ((0, pad), (0, 0))).reshape(-1, min(block, n + pad), 2)
+    return jax.lax.map(lambda xb: predict(clf, xb), blocks).reshape(-1)[:n]

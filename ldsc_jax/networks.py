@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 # DDPG paper (Lillicrap et al. 2016) / Deep Skill Chaining: final layer ~ U(-3e-3, 3e-3).
 DDPG_FINAL_INIT_SCALE = 3e-3
+ACTOR_NORMS = ("none", "layer", "batch")
 
 
 def uniform_init(scale: float) -> nn.initializers.Initializer:
@@ -22,16 +23,27 @@ def uniform_init(scale: float) -> nn.initializers.Initializer:
 
 
 class MLP(nn.Module):
-    """ReLU MLP; the final layer (kernel and bias) is U(-s, s) when `final_init_scale=s` is given."""
+    """ReLU MLP; the final layer (kernel and bias) is U(-s, s) when `final_init_scale=s` is given.
+
+    `norm` normalises each hidden layer after its ReLU: "layer" (LayerNorm) or "batch"
+    (BatchNorm: batch statistics when `train`, else the running averages; `mask` [B] leaves
+    padded rows out of the statistics).
+    """
 
     hidden: Sequence[int]
     out: int
     final_init_scale: float | None = None
+    norm: str = "none"
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, train: bool = False, mask: jax.Array | None = None) -> jax.Array:
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
+            if self.norm == "layer":
+                x = nn.LayerNorm()(x)
+            elif self.norm == "batch":   # PyTorch's BatchNorm1d defaults (momentum 0.1, eps 1e-5)
+                m = None if mask is None else jnp.broadcast_to(mask[..., None], x.shape)
+                x = nn.BatchNorm(use_running_average=not train, momentum=0.9, epsilon=1e-5)(x, mask=m)
         if self.final_init_scale is None:
             return nn.Dense(self.out)(x)
         init = uniform_init(self.final_init_scale)
@@ -39,14 +51,19 @@ class MLP(nn.Module):
 
 
 class Actor(nn.Module):
-    """Deterministic policy obs -> tanh(MLP(obs)) in [-1, 1]^action_size."""
+    """Deterministic policy obs -> tanh(MLP(obs)) in [-1, 1]^action_size.
+
+    Deep Skill Chaining's actor normalises each hidden layer "to normalize the input to the
+    tanh non-linearity" (BatchNorm after each ReLU); `norm` picks none, layer or batch.
+    """
 
     action_size: int
     hidden: Sequence[int] = (400, 300)
+    norm: str = "layer"
 
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        return jnp.tanh(MLP(self.hidden, self.action_size, DDPG_FINAL_INIT_SCALE)(obs))
+    def __call__(self, obs: jax.Array, train: bool = False, mask: jax.Array | None = None) -> jax.Array:
+        return jnp.tanh(MLP(self.hidden, self.action_size, DDPG_FINAL_INIT_SCALE, self.norm)(obs, train, mask))
 
 
 class Critic(nn.Module):
@@ -80,4 +97,13 @@ def mlp_layer_sizes(params: Any) -> tuple[int, ...]:
     parameters alone; shapes are static, so this is free under jit and vmap.
     """
     (mlp,) = params["params"].values()
-    return tuple(mlp[f"Dense_{i}"]["kernel"].shape[-1] for i in range(len(mlp)))
+    n_dense = sum(name.startswith("Dense_") for name in mlp)
+    return tuple(mlp[f"Dense_{i}"]["kernel"].shape[-1] for i in range(n_dense))
+
+
+def mlp_norm(params: Any) -> str:
+    """The hidden-layer normalisation of the MLP inside an Actor's params ("none", "layer", "batch")."""
+    (mlp,) = params["params"].values()
+    if "LayerNorm_0" in mlp:
+        return "layer"
+    return "batch" if "BatchNorm_0" in mlp else "none"

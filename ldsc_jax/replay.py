@@ -16,6 +16,7 @@ class ReplayBuffer:
     data: Any
     insert_idx: jax.Array  # int32, next row to write
     size: jax.Array  # int32, number of filled rows (<= capacity)
+    added: jax.Array  # int32, rows written so far; row n % capacity holds insertion n while added - n <= capacity
 
     @property
     def capacity(self) -> int:
@@ -27,7 +28,7 @@ def init(capacity: int, example_item: Any) -> ReplayBuffer:
     data = jax.tree.map(
         lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example_item
     )
-    return ReplayBuffer(data=data, insert_idx=jnp.int32(0), size=jnp.int32(0))
+    return ReplayBuffer(data=data, insert_idx=jnp.int32(0), size=jnp.int32(0), added=jnp.int32(0))
 
 
 def add(buffer: ReplayBuffer, item: Any, valid: bool | jax.Array = True) -> ReplayBuffer:
@@ -45,7 +46,28 @@ def add(buffer: ReplayBuffer, item: Any, valid: bool | jax.Array = True) -> Repl
     data = jax.tree.map(write, buffer.data, item)
     insert_idx = jnp.where(valid, (idx + 1) % buffer.capacity, idx)
     size = jnp.where(valid, jnp.minimum(buffer.size + 1, buffer.capacity), buffer.size)
-    return ReplayBuffer(data=data, insert_idx=insert_idx.astype(jnp.int32), size=size.astype(jnp.int32))
+    return ReplayBuffer(data=data, insert_idx=insert_idx.astype(jnp.int32), size=size.astype(jnp.int32),
+                        added=(buffer.added + valid).astype(jnp.int32))
+
+
+def add_many(buffer: ReplayBuffer, items: Any, valid: jax.Array) -> ReplayBuffer:
+    """Write the rows of `items` (leaves [K, ...]) where `valid` [K] holds, in order, as K calls of
+    `add` would: one fixed-size scatter whatever the number of valid rows."""
+    valid = jnp.asarray(valid, bool)
+    count = jnp.sum(valid).astype(jnp.int32)
+    # Invalid rows go out of bounds and are dropped, so they never collide with real rows.
+    rows = jnp.where(valid, (buffer.insert_idx + jnp.cumsum(valid) - 1) % buffer.capacity, buffer.capacity)
+    data = jax.tree.map(lambda column, x: column.at[rows].set(x, mode="drop"), buffer.data, items)
+    return ReplayBuffer(data=data, insert_idx=((buffer.insert_idx + count) % buffer.capacity).astype(jnp.int32),
+                        size=jnp.minimum(buffer.size + count, buffer.capacity).astype(jnp.int32),
+                        added=(buffer.added + count).astype(jnp.int32))
+
+
+def insertion_numbers(buffer: ReplayBuffer) -> jax.Array:
+    """[capacity] the insertion number of the row each slot holds (-1 for slots never written)."""
+    rows = jnp.arange(buffer.capacity)
+    age = (buffer.insert_idx - 1 - rows) % buffer.capacity       # 0 for the newest row
+    return jnp.where(age < buffer.size, buffer.added - 1 - age, -1).astype(jnp.int32)
 
 
 def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> tuple[Any, jax.Array]:

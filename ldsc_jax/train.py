@@ -71,7 +71,10 @@ class Trainer:
         self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
         self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
         self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
+        fill = getattr(self.agent, "fill_option_data", None)
+        self._fill = per_device(jax.vmap(fill), mesh, seeds, seeds, donate_argnums=0) if fill else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
+        self._evaluate_many: dict[int, Any] = {}
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
@@ -102,9 +105,16 @@ class Trainer:
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
         state, info = self._chunk(state)
+        return self.structural(state), self._episodes(info, start_steps, start_episodes)
+
+    def structural(self, state: LDSCState) -> LDSCState:
+        """The rare structural work between chunks: classifier fits and new options (when some
+        seed asked for them), then the data of each new option, one per seed per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
             state = self._structural(state)
-        return state, self._episodes(info, start_steps, start_episodes)
+        while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):
+            state = self._fill(state)
+        return state
 
     def _episodes(self, info: StepInfo, start_steps, start_episodes) -> EpisodeLog:
         info = to_host(info)
@@ -130,27 +140,51 @@ class Trainer:
     def task_names(self) -> tuple[str, ...]:
         return self.tree.instructions if self.tree is not None else ("reach the goal",)
 
+    def _episode(self, s: LDSCState, key: jax.Array, task: jax.Array, path: bool):
+        """One greedy, noise-free episode of one seed: the info of its last step (and the path)."""
+        agent = self.agent
+        s = agent.begin_episode(s, key, task)
+
+        def body(carry, _):
+            s, done, out = carry
+            s2, info = agent.step(s, learn=False, explore=False)
+            first = info.episode_done & ~done
+            out = jax.tree.map(lambda o, n: jnp.where(first, n, o), out, info)
+            return (s2, done | info.episode_done, out), ((info.xy, info.option, info.subgoal) if path else None)
+
+        out0 = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: agent.step(s, learn=False, explore=False)[1]))
+        (_, _, out), trace = jax.lax.scan(body, (s, jnp.bool_(False), out0), None, length=self.env.time_limit)
+        return out, trace
+
     def _evaluate_impl(self, state: LDSCState, key: jax.Array, task: jax.Array):
-        agent, T = self.agent, self.env.time_limit
-
-        def one(s: LDSCState, k):
-            s = agent.begin_episode(s, k, task)
-
-            def body(carry, _):
-                s, done, out = carry
-                s2, info = agent.step(s, learn=False, explore=False)
-                first = info.episode_done & ~done
-                out = jax.tree.map(lambda o, n: jnp.where(first, n, o), out, info)
-                return (s2, done | info.episode_done, out), (info.xy, info.option, info.subgoal)
-
-            out0 = jax.tree.map(jnp.zeros_like, agent.step(s, learn=False, explore=False)[1])
-            (_, _, out), path = jax.lax.scan(body, (s, jnp.bool_(False), out0), None, length=T)
-            return out, path
-
         # Derived from each seed's own key, so a seed evaluates the same alone or in a batch.
         tag = jax.random.bits(key, dtype=jnp.uint32)
         keys = jax.vmap(lambda k: jax.random.fold_in(k, tag))(state.key)
-        return jax.vmap(one)(state, keys)
+        return jax.vmap(lambda s, k: self._episode(s, k, task, path=True))(state, keys)
+
+    def _evaluate_many_impl(self, state: LDSCState, key: jax.Array, n_episodes: int):
+        """[seeds, tasks, episodes] outcomes: every task n_episodes times, all in one program."""
+        tag = jax.random.bits(key, dtype=jnp.uint32)
+        tasks = jnp.repeat(jnp.arange(self.n_tasks, dtype=jnp.int32), n_episodes)
+
+        def per_seed(s: LDSCState):
+            base = jax.random.fold_in(s.key, tag)
+            keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(tasks.shape[0]))
+            out, _ = jax.vmap(lambda k, t: self._episode(s, k, t, path=False))(keys, tasks)
+            return jax.tree.map(lambda x: x.reshape((self.n_tasks, n_episodes) + x.shape[1:]), out)
+
+        return jax.vmap(per_seed)(state)
+
+    def evaluate_many(self, state: LDSCState, key: jax.Array, n_episodes: int) -> dict[str, np.ndarray]:
+        """Greedy, noise-free evaluation of every task, `n_episodes` episodes each, in one compiled
+        program: success, steps (the time limit for failures) and return, each [seeds, tasks, episodes]."""
+        if n_episodes not in self._evaluate_many:
+            seeds = P(AXIS)
+            self._evaluate_many[n_episodes] = per_device(
+                lambda s, k: self._evaluate_many_impl(s, k, n_episodes), self.mesh, (seeds, P()), seeds)
+        out = to_host(self._evaluate_many[n_episodes](self.shard(state), key))
+        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
+                    episode_return=out.episode_return, subgoals_reached=out.subgoals_reached)
 
     def evaluate(self, state: LDSCState, key: jax.Array | None = None, task: int = 0) -> dict[str, np.ndarray]:
         """One greedy, noise-free episode of `task` per seed: success, steps, return (and the path)."""

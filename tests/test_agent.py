@@ -112,3 +112,135 @@ def test_flat_ddpg_reaches_the_nearby_goal():
     assert gain[best] >= 0.25, gain
     assert steps[seed == best][-30:].mean() < steps[seed == best][:20].mean() - 5
     assert int(np.asarray(state.options.trained[:, :, 1:]).sum()) == 0      # flat: no options
+
+
+# ------------------------------------------------------- learning mechanics (DSC's code)
+@pytest.fixture(scope="module")
+def tiny_agent():
+    """One seed's LDSC on the tiny room, with a state after 300 training steps."""
+    config = small_config(gamma=0.9, option_init_q=-3.0)
+    env = envs_mjx.make(config.map)
+    agent = LDSC(config, env, load_env_tree(env, config.tree))
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
+    run = jax.jit(lambda s: jax.lax.scan(lambda s, _: agent.step(s), s, None, length=300)[0])
+    return agent, run(state)
+
+
+def test_intra_option_transitions_by_hand(tiny_agent):
+    agent, _ = tiny_agent
+    L, D = agent.exec_len, agent.obs_size
+    obs = jnp.zeros((L, D)).at[:, 0].set(jnp.arange(L, dtype=jnp.float32))
+    rewards = jnp.zeros(L).at[:4].set(jnp.array([-1.0, -1.0, -1.0, 0.0]))
+    in_init = jnp.zeros(L, bool).at[:4].set(jnp.array([True, False, True, True]))
+    nxt = jnp.full(D, 7.0)
+    avail = jnp.ones(agent.O, bool)
+    rows, valid = agent._execution_transitions(obs, rewards, in_init, jnp.int32(4), jnp.int32(0), jnp.int32(2),
+                                               nxt, avail, jnp.bool_(True), jnp.bool_(True))
+    assert np.nonzero(np.asarray(valid))[0].tolist() == [0, 2, 3]          # the steps that started in I_o
+    np.testing.assert_allclose(np.asarray(rows.reward)[[0, 2, 3]], [-1 - 0.9 - 0.81, -1.0, 0.0], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(rows.discount)[[0, 2, 3]], 0.0)   # the subgoal was reached
+    np.testing.assert_array_equal(np.asarray(rows.obs)[[0, 2, 3], 0], [0, 2, 3])
+    assert (np.asarray(rows.next_obs) == 7.0).all() and (np.asarray(rows.option) == 2).all()
+    rows, valid = agent._execution_transitions(obs, rewards.at[3].set(-1.0), in_init, jnp.int32(4), jnp.int32(0),
+                                               jnp.int32(2), nxt, avail, jnp.bool_(False), jnp.bool_(True))
+    np.testing.assert_allclose(np.asarray(rows.discount)[[0, 2, 3]], [0.9 ** 4, 0.9 ** 2, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(rows.reward)[3], -1.0)
+    _, valid = agent._execution_transitions(obs, rewards, in_init, jnp.int32(4), jnp.int32(0), jnp.int32(2),
+                                            nxt, avail, jnp.bool_(True), jnp.bool_(False))
+    assert not np.asarray(valid).any()                                     # nothing before the option ends
+    single = LDSC(dataclasses.replace(agent.config, intra_option=False), agent.env, agent.tree)
+    _, valid = single._execution_transitions(obs, rewards, in_init, jnp.int32(4), jnp.int32(0), jnp.int32(2),
+                                             nxt, avail, jnp.bool_(True), jnp.bool_(True))
+    assert np.nonzero(np.asarray(valid))[0].tolist() == [0]                # the paper's one SMDP transition
+
+
+def test_global_option_rows_in_the_option_replay(tiny_agent):
+    agent, state = tiny_agent
+    n = int(state.option_replay.size)
+    assert n >= 250                                    # the global option acts one step at a time
+    rows = jax.tree.map(lambda x: np.asarray(x)[:n], state.option_replay.data)
+    glob = rows.option == 0
+    ok = ((rows.reward == -1) & np.isclose(rows.discount, 0.9)) | ((rows.reward == 0) & (rows.discount == 0))
+    assert glob.any() and ok[glob].all()
+
+
+def trained_goal_option(agent, state, g=0, slot=1):
+    """`state` whose slot (g, slot) has 21 positive examples around the goal and asks for a fit."""
+    goal = agent.env.subgoal_positions[g]
+    pts = goal + 0.3 * np.random.default_rng(0).normal(size=(21, 2))
+    t = state.options
+    t = t.replace(examples_xy=t.examples_xy.at[g, slot, :21].set(pts), examples_pos=t.examples_pos.at[g, slot, :21].set(True),
+                  examples_valid=t.examples_valid.at[g, slot, :21].set(True), needs_fit=t.needs_fit.at[g, slot].set(True))
+    return state.replace(options=t)
+
+
+def test_a_new_option_gets_its_own_value_row_and_the_global_learner(tiny_agent):
+    agent, state = tiny_agent
+    state = trained_goal_option(agent, state)
+    after = jax.jit(agent.structural_update)(state)
+    assert bool(after.options.trained[0, 1]) and bool(after.options.needs_fill[0, 1])
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(16, agent.obs_size)), jnp.float32)
+    g = jnp.zeros(16, jnp.int32)
+    for params in (after.option_dqn.params, after.option_dqn.target_params):
+        np.testing.assert_allclose(agent.option_values(params, obs, g)[:, 1], -3.0, atol=1e-6)   # option_init_q
+    before = agent.option_values(state.option_dqn.params, obs, g)
+    np.testing.assert_array_equal(agent.option_values(after.option_dqn.params, obs, g)[:, [0, 2, 3, 4]],
+                                  before[:, [0, 2, 3, 4]])
+    # DSC: the new option starts from its subgoal's global learner, at its exploration scale.
+    for a, b in zip(jax.tree.leaves(after.learners.actor_params), jax.tree.leaves(state.learners.actor_params)):
+        np.testing.assert_array_equal(a[0, 1], b[0, 0])
+    assert float(after.learners.epsilon[0, 1]) == float(state.learners.epsilon[0, 0]) < 1.0
+
+
+def test_a_new_option_valued_by_its_triggers(tiny_agent):
+    agent, state = tiny_agent
+    agent = LDSC(dataclasses.replace(agent.config, option_init_q=None), agent.env, agent.tree)
+    state = trained_goal_option(agent, state)
+    G = agent.config.gestation
+    trig = jnp.asarray(np.random.default_rng(2).normal(size=(G, agent.obs_size)), jnp.float32)
+    t = state.options
+    t = t.replace(trigger_obs=t.trigger_obs.at[0, 1].set(trig), trigger_option=t.trigger_option.at[0, 1].set(0),
+                  hits=t.hits.at[0, 1].set(3))                     # 3 of the G hits recorded
+    state = state.replace(options=t)
+    expected = float(np.max(np.asarray(agent.option_values(state.option_dqn.params, trig[:3], jnp.zeros(3, jnp.int32)))[:, 0]))
+    after = jax.jit(agent.structural_update)(state)
+    value = agent.option_values(after.option_dqn.params, trig, jnp.zeros(G, jnp.int32))[:, 1]
+    np.testing.assert_allclose(value, expected, rtol=1e-5)
+
+
+def test_a_new_option_learns_from_the_replay_rows_in_its_initiation_set(tiny_agent):
+    from ldsc_jax import classifiers
+    agent, state = tiny_agent
+    after = jax.jit(agent.structural_update)(trained_goal_option(agent, state))
+    filled = jax.jit(agent.fill_option_data)(after)
+    assert not bool(filled.options.needs_fill.any())
+    buf = filled.replay
+    clf = jax.tree.map(lambda x: x[0, 1], filled.options.classifier)
+    inside = np.asarray(classifiers.predict(clf, buf.data.obs[:, :2])) & (np.arange(buf.capacity) < int(buf.size))
+    numbers = np.asarray(replay_numbers(buf))
+    count = int(filled.option_data.count[0, 1])
+    assert count == inside.sum() > 0
+    np.testing.assert_array_equal(np.sort(np.asarray(filled.option_data.index[0, 1, :count])), np.sort(numbers[inside]))
+    # The learner's batches come from those rows only.
+    batch, valid = agent._learner_batch(filled.option_data, buf, jnp.int32(0), jnp.int32(1), jax.random.PRNGKey(3))
+    if count >= agent.ddpg_config.batch_size:
+        assert np.asarray(valid).all()
+        assert np.asarray(classifiers.predict(clf, batch.obs[:, :2])).all()
+
+
+def replay_numbers(buf):
+    from ldsc_jax import replay
+    return replay.insertion_numbers(buf)
+
+
+def test_exploration_schedules_scale_with_the_run():
+    from experiments.train import RunSpec, with_schedule_budget
+    config = with_schedule_budget(LDSCConfig(map="key_room"), RunSpec(episodes=120))
+    assert config.schedule_steps == 120 * 150
+    ddpg_c, option_c, subgoal_c = config.scaled_learners()
+    f = 18_000 / 200_000
+    assert option_c.eps_linear_steps == round(50_000 * f) == 4500
+    assert subgoal_c.eps_linear_steps == round(150 * f)
+    np.testing.assert_allclose([ddpg_c.eps_decay, ddpg_c.eps_decay_option], [1e-5 / f, 2e-5 / f])
+    assert LDSCConfig().scaled_learners()[1].eps_linear_steps == 50_000       # unscaled: DSC's numbers
+    assert with_schedule_budget(LDSCConfig(schedule_steps=5), RunSpec()).schedule_steps == 5

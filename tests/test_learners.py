@@ -1,5 +1,7 @@
 """Behaviour tests for the DDPG / DQN learners and the replay buffer."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,18 +24,28 @@ def assert_trees_close(a, b, atol=1e-5):
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, atol=atol, rtol=1e-5), a, b)
 
 
-def np_dense_stack(layers, x):
-    """ReLU MLP forward in numpy from flax Dense params {"Dense_i": {kernel, bias}}."""
-    n = len(layers)
+def np_dense_stack(layers, x, stats=None):
+    """ReLU MLP forward in numpy from flax params {"Dense_i": {kernel, bias}}, with each hidden
+    layer's LayerNorm_i (flax: eps 1e-6) or BatchNorm_i (running averages from `stats`) if present."""
+    n = sum(k.startswith("Dense_") for k in layers)
     for i in range(n):
         x = x @ np.asarray(layers[f"Dense_{i}"]["kernel"]) + np.asarray(layers[f"Dense_{i}"]["bias"])
         if i < n - 1:
             x = np.maximum(x, 0.0)
+            if f"LayerNorm_{i}" in layers:
+                ln = layers[f"LayerNorm_{i}"]
+                mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
+                x = (x - mean) / np.sqrt(var + 1e-6) * np.asarray(ln["scale"]) + np.asarray(ln["bias"])
+            if f"BatchNorm_{i}" in layers:
+                bn, avg = layers[f"BatchNorm_{i}"], stats[f"BatchNorm_{i}"]
+                x = (x - np.asarray(avg["mean"])) / np.sqrt(np.asarray(avg["var"]) + 1e-5)
+                x = x * np.asarray(bn["scale"]) + np.asarray(bn["bias"])
     return x
 
 
 def np_actor(params, obs):
-    return np.tanh(np_dense_stack(params["params"]["MLP_0"], obs))
+    stats = params.get("batch_stats", {}).get("MLP_0")
+    return np.tanh(np_dense_stack(params["params"]["MLP_0"], obs, stats))
 
 
 def np_critic(params, obs, action):
@@ -225,6 +237,7 @@ def test_ddpg_init_shapes_and_targets_are_copies():
     state = ddpg_init(jax.random.PRNGKey(0), ddpg.DDPGConfig(), 5, 2)
     layers = state.actor_params["params"]["MLP_0"]
     assert [layers[f"Dense_{i}"]["kernel"].shape for i in range(3)] == [(5, 400), (400, 300), (300, 2)]
+    assert [layers[f"LayerNorm_{i}"]["scale"].shape for i in range(2)] == [(400,), (300,)]   # the default norm
     assert np.abs(layers["Dense_2"]["kernel"]).max() <= 3e-3
     assert np.abs(layers["Dense_2"]["bias"]).max() <= 3e-3
     assert_trees_close(state.target_actor_params, state.actor_params, atol=0)
@@ -278,6 +291,54 @@ def test_ddpg_soft_target_update_and_zero_weight_noop():
 
     unchanged, _ = ddpg_update(state, config, batch, jnp.zeros(16))
     assert_trees_close(unchanged, state, atol=0)
+
+
+def test_layer_norm_actor_by_hand_and_out_of_saturation():
+    config = ddpg.DDPGConfig(hidden=(16, 16))
+    plain = ddpg_init(jax.random.PRNGKey(3), dataclasses.replace(config, actor_norm="none"), 3, 2)
+    normed = ddpg_init(jax.random.PRNGKey(3), config, 3, 2)
+    obs = np.random.default_rng(0).normal(size=(32, 3)).astype(np.float32) * 20.0
+    for state in (plain, normed):
+        np.testing.assert_allclose(ddpg.greedy_action(state.actor_params, obs), np_actor(state.actor_params, obs),
+                                   rtol=1e-4, atol=1e-5)
+    # The same kernels with large inputs: the plain actor's pre-tanh grows with |obs|, the
+    # normalised one's stays bounded by the final layer's weights (what keeps tanh unsaturated).
+    big = dict(plain.actor_params["params"]["MLP_0"])
+    big["Dense_2"] = {"kernel": big["Dense_2"]["kernel"] * 300, "bias": big["Dense_2"]["bias"]}
+    normed_big = {"params": {"MLP_0": {**normed.actor_params["params"]["MLP_0"], **{
+        k: v for k, v in big.items() if k.startswith("Dense_")}}}}
+    saturated = lambda p: float(np.mean(np.abs(ddpg.greedy_action(p, obs)) > 0.99))
+    assert saturated({"params": {"MLP_0": big}}) > 0.5
+    assert saturated(normed_big) < 0.5
+
+
+def test_batch_norm_actor_uses_batch_statistics_to_learn_and_running_averages_to_act():
+    config = ddpg.DDPGConfig(hidden=(8, 8), actor_norm="batch")
+    state = ddpg_state_with_distinct_targets(jax.random.PRNGKey(0), config)
+    assert set(state.actor_params) == {"params", "batch_stats"}
+    stats = state.actor_params["batch_stats"]["MLP_0"]["BatchNorm_0"]
+    np.testing.assert_array_equal(stats["mean"], 0.0)
+    np.testing.assert_array_equal(stats["var"], 1.0)
+    batch = random_ddpg_batch(1)
+    obs = np.asarray(batch.obs)
+    # Acting uses the running averages (PyTorch's eval mode, as DSC's get_action).
+    np.testing.assert_allclose(ddpg.greedy_action(state.actor_params, obs), np_actor(state.actor_params, obs),
+                               rtol=1e-4, atol=1e-5)
+    weight = np.ones(16, np.float32)
+    weight[8:] = 0.0
+    new, _ = ddpg_update(state, config, batch, jnp.asarray(weight))
+    # One update moves the running mean 10% toward the statistics of the weighted rows only.
+    layers = state.actor_params["params"]["MLP_0"]
+    h = np.maximum(obs[:8] @ np.asarray(layers["Dense_0"]["kernel"]) + np.asarray(layers["Dense_0"]["bias"]), 0)
+    new_stats = new.actor_params["batch_stats"]["MLP_0"]["BatchNorm_0"]
+    np.testing.assert_allclose(new_stats["mean"], 0.1 * h.mean(0), rtol=1e-4, atol=1e-6)
+    # Targets follow the parameters only; their running averages are not averaged in.
+    tau = config.tau
+    soft = jax.tree.map(lambda p, t: tau * p + (1 - tau) * t, new.actor_params["params"],
+                        state.target_actor_params["params"])
+    assert_trees_close(new.target_actor_params["params"], soft)
+    assert_trees_close(new.target_actor_params["batch_stats"], state.target_actor_params["batch_stats"], atol=0)
+    assert not np.allclose(ddpg.greedy_action(new.actor_params, obs), ddpg.greedy_action(state.actor_params, obs))
 
 
 def test_ou_noise_statistics():

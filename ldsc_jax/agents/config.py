@@ -12,6 +12,10 @@ from ldsc_jax.learners.dqn import DQNConfig
 
 METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 TASK_SCHEDULES = ("uniform", "round_robin", "curriculum")
+OPTION_UPDATES = ("executing", "all")
+# DSC-ICLR's default run (SkillChainingAgentClass.py: 200 episodes of up to 1,000 steps): the
+# length its exploration schedules were set for.
+DSC_RUN_STEPS = 200_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,13 +42,22 @@ class LDSCConfig:
     replay_capacity: int = 100_000   # env transitions per seed, shared by all option learners (relabelled)
     smdp_capacity: int = 10_000      # SMDP transitions per seed for each DQN
     gamma: float = 0.99
+    # Exploration schedules (option/subgoal DQN epsilon, DDPG noise decay) are given at DSC's
+    # scale and stretched by schedule_steps / DSC_RUN_STEPS; None keeps them as given.
+    # experiments.train sets it to the run's step budget (episodes x time limit).
+    schedule_steps: int | None = None
+    intra_option: bool = True        # option DQN: a transition from every step of an execution in the initiation set (DSC)
+    option_init_q: float | None = 0.0  # a new option's value; None: the max value of the options that triggered it (DSC)
+    option_updates: str = "executing"  # DDPG steps per env step: "executing" (the running option and its subgoal's
+                                     # global one, DSC-ICLR) or "all" (every trained option whose initiation set holds s)
+    option_memory: int | None = None   # transitions remembered per option learner (None: replay_capacity)
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
     curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this
     follow_plan: bool | None = None  # success needs one of the task's plans followed; None: only with several tasks
     ddpg: DDPGConfig = DDPGConfig()
     option_dqn: DQNConfig = DQNConfig()
-    subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=2_000)  # subgoal decisions are ~100x rarer
+    subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=150)  # at DSC's scale: a quarter of 200 episodes x ~3 decisions
     classifier: ClassifierConfig = ClassifierConfig()
     option_critic: OptionCriticConfig = OptionCriticConfig()   # used by method="option_critic"
 
@@ -72,3 +85,26 @@ class LDSCConfig:
             raise ValueError(f"LDSCConfig.gamma must be in (0, 1], got {self.gamma!r}")
         if self.replay_capacity < self.ddpg.batch_size:
             raise ValueError("LDSCConfig.replay_capacity must be at least the DDPG batch size")
+        if self.smdp_capacity < max(self.option_timeout, self.global_option_steps):
+            raise ValueError(f"LDSCConfig.smdp_capacity ({self.smdp_capacity}) must hold one whole option "
+                             f"execution (option_timeout = {self.option_timeout})")
+        if self.option_updates not in OPTION_UPDATES:
+            raise ValueError(f"LDSCConfig.option_updates must be one of {', '.join(OPTION_UPDATES)}, "
+                             f"got {self.option_updates!r}")
+        for name in ("schedule_steps", "option_memory"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+                raise ValueError(f"LDSCConfig.{name} must be a positive integer or null, got {value!r}")
+
+    @property
+    def schedule_scale(self) -> float:
+        """The factor that stretches DSC's exploration schedules to this run's length."""
+        return 1.0 if self.schedule_steps is None else self.schedule_steps / DSC_RUN_STEPS
+
+    def scaled_learners(self) -> tuple[DDPGConfig, DQNConfig, DQNConfig]:
+        """(ddpg, option_dqn, subgoal_dqn) with their exploration schedules stretched by `schedule_scale`."""
+        f = self.schedule_scale
+        stretch = lambda dqn: dataclasses.replace(dqn, eps_linear_steps=max(1, round(dqn.eps_linear_steps * f)))
+        ddpg = dataclasses.replace(self.ddpg, eps_decay=self.ddpg.eps_decay / f,
+                                   eps_decay_option=self.ddpg.eps_decay_option / f)
+        return ddpg, stretch(self.option_dqn), stretch(self.subgoal_dqn)

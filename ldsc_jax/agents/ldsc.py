@@ -2,9 +2,10 @@
 
 Three levels (paper Sec. IV): a subgoal DQN chooses among the next steps of the LLM's plans
 that the episode still follows, i.e. the children of its node of the subgoal tree (eq. 5-6);
-an option DQN chooses among the options of that subgoal available here (eq. 7-10); the chosen option's DDPG policy acts. Skill chaining
-per subgoal grows the option table (see `options.py`); the rare structural work (fitting
-classifiers, creating options) runs in `structural_update`, between training chunks.
+an option DQN chooses among the options of that subgoal available here (eq. 7-10); the
+chosen option's DDPG policy acts. Skill chaining per subgoal grows the option table (see
+`options.py`); the rare structural work (fitting classifiers, creating options, gathering a
+new option's data) runs between training chunks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 from flax import struct
 
 from envs_mjx.point_robot import EnvState, PointMazeEnv
-from ldsc_jax import replay
+from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.types import StepInfo
@@ -34,6 +35,21 @@ class EnvTransition:
 
 
 @struct.dataclass
+class OptionTransition:
+    """An option-level SMDP transition. `next_avail` always holds the options feasible at
+    next_obs under the current classifiers: classifiers change only in `structural_update`,
+    which recomputes it for every row (DSC recomputes it whenever a transition is replayed)."""
+
+    obs: jax.Array        # env observation where the option (or the rest of its execution) started
+    subgoal: jax.Array    # int32
+    option: jax.Array     # int32 slot of the subgoal
+    reward: jax.Array     # discounted option reward until the option ended
+    discount: jax.Array   # gamma^steps, 0 when the subgoal was achieved or the episode terminated
+    next_obs: jax.Array
+    next_avail: jax.Array  # [O] bool: the subgoal's options available at next_obs
+
+
+@struct.dataclass
 class Control:
     """Where a seed is in the hierarchy: its subgoal, its option, and their running returns."""
 
@@ -45,6 +61,9 @@ class Control:
     opt_obs: jax.Array
     opt_return: jax.Array    # discounted option reward since the option started
     opt_steps: jax.Array
+    exec_obs: jax.Array      # [L, obs] observation at each step of the running option's execution
+    exec_reward: jax.Array   # [L] option reward of each of those steps
+    exec_in_init: jax.Array  # [L] bool: that step started inside the option's initiation set
     window_xy: jax.Array     # [W, 2] last W positions of this episode (ring)
     window_n: jax.Array      # positions written this episode
     ep_return: jax.Array
@@ -60,11 +79,12 @@ class LDSCState:
     env: EnvState
     control: Control
     learners: ddpg.DDPGState        # leaves [S, O, ...]
-    option_dqn: dqn.DQNState
+    option_data: opt.OptionData     # which replay rows each option learns from
+    option_dqn: dqn.DQNState        # outputs [S * O]: slot o of subgoal g is output g * O + o
     subgoal_dqn: dqn.DQNState
     replay: replay.ReplayBuffer     # EnvTransition
-    option_replay: replay.ReplayBuffer
-    subgoal_replay: replay.ReplayBuffer
+    option_replay: replay.ReplayBuffer   # OptionTransition
+    subgoal_replay: replay.ReplayBuffer  # SMDPTransition
     options: opt.OptionTable
     key: jax.Array
     env_steps: jax.Array            # int32
@@ -83,8 +103,23 @@ def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
     return load_tree(resolve_tree_path(path, env.name), map_subgoals(env), expected_map=env.name)
 
 
+def epsilon_greedy(q: jax.Array, mask: jax.Array, eps: jax.Array, key: jax.Array, explore: bool) -> jax.Array:
+    """argmax of q over `mask`; with probability eps (when exploring) a uniform feasible choice."""
+    greedy = dqn.masked_argmax(q, mask)
+    if not explore:
+        return greedy
+    k_e, k_c = jax.random.split(key)
+    rand = jax.random.categorical(k_c, jnp.where(mask, 0.0, -jnp.inf)).astype(jnp.int32)
+    return jnp.where(jax.random.uniform(k_e) < eps, jnp.where(mask.any(), rand, 0), greedy)
+
+
+def _select(pred: jax.Array, new, old):
+    """`new` where the scalar `pred` holds, else `old` (leafwise)."""
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
+
+
 class LDSC:
-    """Builds the pure functions of one configuration: `init`, `step`, `structural_update`.
+    """Builds the pure functions of one configuration: `init`, `step` and the structural work.
 
     The baselines reuse the same machinery: `method="dsc"` has a single subgoal, the task's
     final goal (no LLM tree; the subgoal flags stay in the observation), so one skill chain
@@ -98,6 +133,7 @@ class LDSC:
 
     def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None):
         self.config, self.env, self.tree = config, env, tree
+        self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
         self.S = env.n_subgoals
         self.O = 1 if config.method == "ddpg" else 1 + config.max_options
         if config.method == "ldsc":
@@ -121,40 +157,43 @@ class LDSC:
         self.off_plan_reward = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
         self.requires = jnp.asarray(env.requires)
         self.obs_size = env.observation_size
+        self.exec_len = max(config.option_timeout, config.global_option_steps)   # longest option execution
+        self.memory = config.option_memory or config.replay_capacity
 
     # ----------------------------------------------------------------- init
     def init(self, key: jax.Array) -> LDSCState:
-        c, S, O = self.config, self.S, self.O
+        c, S, O, D = self.config, self.S, self.O, self.obs_size
         k_env, k_learn, k_opt, k_sg, k_task, key = jax.random.split(key, 6)
-        learners = jax.vmap(lambda k: ddpg.init(k, c.ddpg, self.obs_size, self.env.action_size))(
+        learners = jax.vmap(lambda k: ddpg.init(k, self.ddpg_config, D, self.env.action_size))(
             jax.random.split(k_learn, S * O))
         learners = jax.tree.map(lambda x: x.reshape((S, O) + x.shape[1:]), learners)
-        obs0 = jnp.zeros(self.obs_size)
-        smdp_opt = SMDPTransition(obs=jnp.zeros(self.obs_size + S), action=jnp.int32(0), reward=jnp.float32(0),
-                                  discount=jnp.float32(0), next_obs=jnp.zeros(self.obs_size + S),
-                                  next_mask=jnp.zeros(O, bool))
-        sg0 = jnp.zeros(self.obs_size + self.task_input)
-        smdp_sg = SMDPTransition(obs=sg0, action=jnp.int32(0), reward=jnp.float32(0), discount=jnp.float32(0),
-                                 next_obs=sg0, next_mask=jnp.zeros(S, bool))
+        obs0 = jnp.zeros(D)
+        f0, i0 = jnp.float32(0), jnp.int32(0)
+        option_item = OptionTransition(obs=obs0, subgoal=i0, option=i0, reward=f0, discount=f0, next_obs=obs0,
+                                       next_avail=jnp.zeros(O, bool))
+        sg0 = jnp.zeros(D + self.task_input)
+        subgoal_item = SMDPTransition(obs=sg0, action=i0, reward=f0, discount=f0, next_obs=sg0,
+                                      next_mask=jnp.zeros(S, bool))
         env_state = self.env.reset(k_env)
         stage = jnp.int32(0)
         return LDSCState(
-            env=env_state, control=self._fresh_control(env_state.obs, self.draw_task(k_task, jnp.int32(0), stage)),
-            learners=learners,
-            option_dqn=dqn.init(k_opt, c.option_dqn, self.obs_size + S, O),
-            subgoal_dqn=dqn.init(k_sg, c.subgoal_dqn, self.obs_size + self.task_input, S),
+            env=env_state, control=self._fresh_control(env_state.obs, self.draw_task(k_task, i0, stage)),
+            learners=learners, option_data=opt.init_data(S, O, self.memory),
+            option_dqn=dqn.init(k_opt, self.option_dqn_config, D + S, S * O),
+            subgoal_dqn=dqn.init(k_sg, self.subgoal_dqn_config, D + self.task_input, S),
             replay=replay.init(c.replay_capacity, EnvTransition(obs0, jnp.zeros(2), obs0)),
-            option_replay=replay.init(c.smdp_capacity, smdp_opt),
-            subgoal_replay=replay.init(c.smdp_capacity, smdp_sg),
-            options=opt.init_table(S, O, c.example_capacity, c.start_memory, self.tree_subgoals),
-            key=key, env_steps=jnp.int32(0), episodes=jnp.int32(0),
-            task_success_ema=jnp.zeros(self.T), task_stage=stage)
+            option_replay=replay.init(c.smdp_capacity, option_item),
+            subgoal_replay=replay.init(c.smdp_capacity, subgoal_item),
+            options=opt.init_table(S, O, c.example_capacity, c.start_memory, self.tree_subgoals, c.gestation, D),
+            key=key, env_steps=i0, episodes=i0, task_success_ema=jnp.zeros(self.T), task_stage=stage)
 
     def _fresh_control(self, obs: jax.Array, task: jax.Array) -> Control:
-        W = self.config.positive_window
+        W, L = self.config.positive_window, self.exec_len
         f0, i0 = jnp.float32(0), jnp.int32(0)
         return Control(subgoal=jnp.int32(-1), option=jnp.int32(-1), sg_obs=obs, sg_return=f0, sg_steps=i0,
-                       opt_obs=obs, opt_return=f0, opt_steps=i0, window_xy=jnp.zeros((W, 2)), window_n=i0,
+                       opt_obs=obs, opt_return=f0, opt_steps=i0, exec_obs=jnp.zeros((L, self.obs_size)),
+                       exec_reward=jnp.zeros(L), exec_in_init=jnp.zeros(L, bool),
+                       window_xy=jnp.zeros((W, 2)), window_n=i0,
                        ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32),
                        plan_pos=jnp.where(self.plan_len[task] > 0, 0, -1).astype(jnp.int32))
 
@@ -180,10 +219,6 @@ class LDSC:
         if task is None:
             task = self.draw_task(jax.random.fold_in(key, 1), state.episodes, state.task_stage)
         return state.replace(env=env_state, control=self._fresh_control(env_state.obs, task), key=key)
-
-    def pending_structural(self, state: LDSCState) -> jax.Array:
-        """Whether `structural_update` has work (some classifier asked for a fit)."""
-        return jnp.any(state.options.needs_fit)
 
     # -------------------------------------------------------------- helpers
     def next_steps(self, plan_pos: jax.Array, task: jax.Array) -> jax.Array:
@@ -211,34 +246,31 @@ class LDSC:
         return jnp.where(broken, -1, plan_pos + hit_next).astype(jnp.int32)
 
     def subgoal_input(self, obs: jax.Array, task: jax.Array) -> jax.Array:
-        return jnp.concatenate([obs, jax.nn.one_hot(task, self.T)]) if self.task_input else obs
+        return jnp.concatenate([obs, jax.nn.one_hot(task, self.T)], axis=-1) if self.task_input else obs
 
     def option_input(self, obs: jax.Array, g: jax.Array) -> jax.Array:
-        return jnp.concatenate([obs, jax.nn.one_hot(g, self.S)])
+        return jnp.concatenate([obs, jax.nn.one_hot(g, self.S)], axis=-1)
 
-    @staticmethod
-    def _choose(q: jax.Array, mask: jax.Array, eps: jax.Array, key: jax.Array, explore: bool) -> jax.Array:
-        greedy = dqn.masked_argmax(q, mask)
-        if not explore:
-            return greedy
-        k_e, k_c = jax.random.split(key)
-        rand = jax.random.categorical(k_c, jnp.where(mask, 0.0, -jnp.inf)).astype(jnp.int32)
-        return jnp.where(jax.random.uniform(k_e) < eps, jnp.where(mask.any(), rand, 0), greedy)
+    def option_values(self, params, obs: jax.Array, g: jax.Array) -> jax.Array:
+        """[..., O] values of subgoal g's option slots at obs (the option DQN's outputs of g)."""
+        q = dqn.q_values(params, self.option_input(obs, g))
+        q = q.reshape(q.shape[:-1] + (self.S, self.O))
+        return jnp.take_along_axis(q, jnp.asarray(g)[..., None, None], axis=-2)[..., 0, :]
 
     # ----------------------------------------------------------------- step
     def step(self, state: LDSCState, learn: bool = True, explore: bool = True) -> tuple[LDSCState, StepInfo]:
         """One env step of one seed: decide (if needed), act, learn, and bookkeep."""
         c, env, S = self.config, self.env, self.S
         ctl, table = state.control, state.options
-        key, k_sg, k_opt, k_act, k_b1, k_b2, k_b3, k_b4, k_reset, k_task = jax.random.split(state.key, 10)
+        key, k_sg, k_opt, k_act, k_ddpg, k_odqn, k_sdqn, k_reset, k_task = jax.random.split(state.key, 9)
         obs, xy, flags = state.env.obs, state.env.obs[:2], state.env.achieved
         task = ctl.task
 
         # Subgoal level: choose among the tree node's children when no subgoal is active.
         need_sg = ctl.subgoal < 0
         sg_mask = self.subgoal_mask(ctl.plan_pos, flags, task)
-        g_new = self._choose(dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, task)), sg_mask,
-                             dqn.epsilon(state.subgoal_dqn, c.subgoal_dqn), k_sg, explore)
+        g_new = epsilon_greedy(dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, task)), sg_mask,
+                               dqn.epsilon(state.subgoal_dqn, self.subgoal_dqn_config), k_sg, explore)
         g = jnp.where(need_sg, g_new, ctl.subgoal)
         subgoal_dqn = state.subgoal_dqn.replace(n_decisions=state.subgoal_dqn.n_decisions + need_sg)
         if learn:
@@ -252,8 +284,8 @@ class LDSC:
         term = opt.termination(init, flags)
         need_opt = need_sg | (ctl.option < 0)
         avail = opt.available(table, init, term, g)
-        o_new = self._choose(dqn.q_values(state.option_dqn.params, self.option_input(obs, g)), avail,
-                             dqn.epsilon(state.option_dqn, c.option_dqn), k_opt, explore)
+        o_new = epsilon_greedy(self.option_values(state.option_dqn.params, obs, g), avail,
+                               dqn.epsilon(state.option_dqn, self.option_dqn_config), k_opt, explore)
         o = jnp.where(need_opt, o_new, ctl.option)
         option_dqn = state.option_dqn.replace(n_decisions=state.option_dqn.n_decisions + need_opt)
         opt_obs = jnp.where(need_opt, obs, ctl.opt_obs)
@@ -262,7 +294,8 @@ class LDSC:
 
         # Action level: the option's DDPG policy (OU noise while training).
         learner = jax.tree.map(lambda x: x[g, o], state.learners)
-        action, acted = ddpg.act(learner, c.ddpg, obs, k_act, explore)
+        decay = jnp.where(o == 0, self.ddpg_config.eps_decay, self.ddpg_config.eps_decay_option)
+        action, acted = ddpg.act(learner, self.ddpg_config, obs, k_act, explore, decay)
         learners = state.learners.replace(ou_noise=state.learners.ou_noise.at[g, o].set(acted.ou_noise),
                                           epsilon=state.learners.epsilon.at[g, o].set(acted.epsilon))
 
@@ -276,9 +309,8 @@ class LDSC:
         next_init = opt.in_initiation(table, next_xy)
         next_term = opt.termination(next_init, next_flags)
         reached = next_term[g, o]
-        opt_steps = opt_steps + 1
         limit = jnp.where(o == 0, c.global_option_steps, c.option_timeout)
-        timed_out = (opt_steps >= limit) & ~reached
+        timed_out = (opt_steps + 1 >= limit) & ~reached
         opt_end = reached | timed_out | progressed | env_next.done
         sg_end = progressed | env_next.done
 
@@ -289,44 +321,50 @@ class LDSC:
         if self.follow_plan:
             task_reward = jnp.where(env_next.terminated & ~completed, self.off_plan_reward, task_reward)
 
+        # The execution so far: one row per step, for the intra-option transitions at its end.
         gamma = c.gamma
         option_reward = jnp.where(g_done, 0.0, -1.0)
-        opt_return = opt_return + gamma ** (opt_steps - 1).astype(jnp.float32) * option_reward
+        exec_obs = ctl.exec_obs.at[opt_steps].set(obs)
+        exec_reward = ctl.exec_reward.at[opt_steps].set(option_reward)
+        exec_in_init = ctl.exec_in_init.at[opt_steps].set(init[g, o])
+        opt_return = opt_return + gamma ** opt_steps.astype(jnp.float32) * option_reward
+        opt_steps = opt_steps + 1
         sg_steps = sg_steps + 1
         sg_return = sg_return + gamma ** (sg_steps - 1).astype(jnp.float32) * task_reward
 
         if learn:
-            # Shared replay of env transitions; every option relabels it with its own reward.
+            # Shared replay of env transitions; every option relabels it with its own reward and
+            # learns from the rows that started in its initiation set (or while it ran).
+            insertion = state.replay.added
             buf = replay.add(state.replay, EnvTransition(obs, action, next_obs))
-            ready = replay.can_sample(buf, c.ddpg.batch_size).astype(jnp.float32)
-            learners = self._update_learner(learners, table, buf, g, o, k_b1, ready)
-            learners = self._update_learner(learners, table, buf, g, jnp.int32(0), k_b2, ready * (o != 0))
+            running = jax.nn.one_hot(g, S, dtype=bool)[:, None] & jax.nn.one_hot(o, self.O, dtype=bool)[None, :]
+            members = (init | running).at[:, 0].set(False)
+            option_data = opt.record_data(state.option_data, members, insertion)
+            learners = self._update_learners(learners, option_data, table, buf, g, o, init, k_ddpg)
 
-            # Option DQN: SMDP transition at the end of each option execution (eq. 10).
-            next_avail = opt.available(table, next_init, next_term, g)
+            # Option DQN (eq. 10): at the end of an execution, an SMDP transition from its start or,
+            # intra-option (DSC), from every step of it that started in the initiation set.
             opt_terminal = g_done | env_next.terminated
-            opt_tr = SMDPTransition(obs=self.option_input(opt_obs, g), action=o, reward=opt_return,
-                                    discount=jnp.where(opt_terminal, 0.0, gamma ** opt_steps.astype(jnp.float32)),
-                                    next_obs=self.option_input(next_obs, g), next_mask=next_avail)
-            option_replay = replay.add(state.option_replay, opt_tr, opt_end)
-            batch, w = replay.sample(option_replay, k_b3, c.option_dqn.batch_size)
-            option_dqn, _ = dqn.update(option_dqn, c.option_dqn, batch,
-                                       w * opt_end * replay.can_sample(option_replay, c.option_dqn.batch_size))
+            next_avail = opt.available(table, next_init, next_term, g)
+            option_replay = replay.add_many(state.option_replay, *self._execution_transitions(
+                exec_obs, exec_reward, exec_in_init, opt_steps, g, o, next_obs, next_avail, opt_terminal, opt_end))
+            option_dqn = self._update_option_dqn(option_dqn, option_replay, k_odqn)
 
-            # Subgoal DQN: SMDP transition whenever the node of the tree changes or the episode ends (eq. 6).
+            # Subgoal DQN: an SMDP transition whenever the node of the tree changes or the episode ends (eq. 6).
             sg_tr = SMDPTransition(obs=self.subgoal_input(sg_obs, task), action=g, reward=sg_return,
                                    discount=jnp.where(env_next.terminated, 0.0, gamma ** sg_steps.astype(jnp.float32)),
                                    next_obs=self.subgoal_input(next_obs, task),
                                    next_mask=self.subgoal_mask(plan_pos, next_flags, task))
             subgoal_replay = replay.add(state.subgoal_replay, sg_tr, sg_end)
-            batch, w = replay.sample(subgoal_replay, k_b4, c.subgoal_dqn.batch_size)
-            subgoal_dqn, _ = dqn.update(subgoal_dqn, c.subgoal_dqn, batch,
-                                        w * sg_end * replay.can_sample(subgoal_replay, c.subgoal_dqn.batch_size))
+            batch, w = replay.sample(subgoal_replay, k_sdqn, self.subgoal_dqn_config.batch_size)
+            ready = replay.can_sample(subgoal_replay, self.subgoal_dqn_config.batch_size)
+            subgoal_dqn, _ = dqn.update(subgoal_dqn, self.subgoal_dqn_config, batch, w * ready)
 
             table = self._collect_examples(table, ctl, g, o, xy, next_xy, window_xy, window_n, init, next_init,
                                            g_done & ~flags[g], reached, timed_out, opt_end, opt_obs)
         else:
             buf, option_replay, subgoal_replay = state.replay, state.option_replay, state.subgoal_replay
+            option_data = state.option_data
 
         ep_return = ctl.ep_return + env_next.reward
         ep_execs = ctl.ep_option_execs + opt_end
@@ -343,44 +381,117 @@ class LDSC:
         next_task = self.draw_task(k_task, state.episodes + 1, stage)
 
         # Episode end: reset the env and the control state; clear the per-episode hit latches.
-        fresh_env = env.reset(k_reset)
-        env_after = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh_env, env_next)
+        env_after = _select(done, env.reset(k_reset), env_next)
         cont = Control(subgoal=jnp.where(sg_end, -1, g), option=jnp.where(opt_end, -1, o), sg_obs=sg_obs,
                        sg_return=sg_return, sg_steps=sg_steps, opt_obs=opt_obs, opt_return=opt_return,
-                       opt_steps=opt_steps, window_xy=window_xy, window_n=window_n, ep_return=ep_return,
+                       opt_steps=opt_steps, exec_obs=exec_obs, exec_reward=exec_reward, exec_in_init=exec_in_init,
+                       window_xy=window_xy, window_n=window_n, ep_return=ep_return,
                        ep_option_execs=ep_execs, task=task, plan_pos=plan_pos)
-        control = jax.tree.map(lambda a, b: jnp.where(done, a, b), self._fresh_control(env_after.obs, next_task), cont)
+        control = _select(done, self._fresh_control(env_after.obs, next_task), cont)
         table = table.replace(hit_latch=table.hit_latch & ~done)
-        new_state = state.replace(env=env_after, control=control, learners=learners, option_dqn=option_dqn,
-                                  subgoal_dqn=subgoal_dqn, replay=buf, option_replay=option_replay,
-                                  subgoal_replay=subgoal_replay, options=table, key=key,
+        if self.ddpg_config.ou_reset:
+            learners = learners.replace(ou_noise=jnp.where(done, 0.0, learners.ou_noise))
+        new_state = state.replace(env=env_after, control=control, learners=learners, option_data=option_data,
+                                  option_dqn=option_dqn, subgoal_dqn=subgoal_dqn, replay=buf,
+                                  option_replay=option_replay, subgoal_replay=subgoal_replay, options=table, key=key,
                                   env_steps=state.env_steps + 1, episodes=state.episodes + done,
                                   task_success_ema=ema, task_stage=stage)
         return new_state, info
 
-    def _update_learner(self, learners, table, buf, g, o, key, weight):
-        """One DDPG step of option (g, o) on a relabelled batch from the shared replay."""
-        c = self.config
-        batch, w = replay.sample(buf, key, c.ddpg.batch_size)
-        achieved_g = batch.next_obs[:, 7 + g] > 0.5
-        done = opt.termination_of(table, g, o, batch.next_obs[:, :2], achieved_g)
-        tr = Transition(obs=batch.obs, action=batch.action, reward=jnp.where(done, 0.0, -1.0),
-                        discount=jnp.where(done, 0.0, c.gamma), next_obs=batch.next_obs)
-        learner = jax.tree.map(lambda x: x[g, o], learners)
-        learner, _ = ddpg.update(learner, c.ddpg, tr, w * weight)
-        return jax.tree.map(lambda x, y: x.at[g, o].set(y), learners, learner)
+    # ------------------------------------------------------------- learning
+    def _execution_transitions(self, exec_obs, exec_reward, exec_in_init, tau, g, o, next_obs, next_avail,
+                               terminal, end):
+        """(OptionTransition rows [L], valid [L]) written when an execution of `tau` steps ends.
+
+        Row i is the rest of the execution from step i: reward sum_{k>=i} gamma^(k-i) r_k,
+        discount gamma^(tau-i) (0 if terminal). Intra-option learning (DSC's make_smdp_update)
+        keeps every row whose step started in the option's initiation set; without it only
+        row 0, the paper's single SMDP transition."""
+        gamma, L = self.config.gamma, self.exec_len
+        i = jnp.arange(L)
+        inside = i < tau
+        powers = gamma ** i.astype(jnp.float32)
+        later = jnp.cumsum((jnp.where(inside, exec_reward, 0.0) * powers)[::-1])[::-1]   # sum_{k>=i} gamma^k r_k
+        rows = OptionTransition(obs=exec_obs, subgoal=jnp.full(L, g, jnp.int32), option=jnp.full(L, o, jnp.int32),
+                                reward=later / powers,
+                                discount=jnp.where(terminal, 0.0, gamma ** (tau - i).astype(jnp.float32)),
+                                next_obs=jnp.broadcast_to(next_obs, exec_obs.shape),
+                                next_avail=jnp.broadcast_to(next_avail, (L,) + next_avail.shape))
+        keep = exec_in_init if self.config.intra_option else i == 0
+        return rows, end & inside & keep
+
+    def _update_option_dqn(self, option_dqn: dqn.DQNState, option_replay, key) -> dqn.DQNState:
+        """One double-DQN step on a replayed batch, the bootstrap masked to the feasible options."""
+        cfg, S, O = self.option_dqn_config, self.S, self.O
+        batch, w = replay.sample(option_replay, key, cfg.batch_size)
+        mask = (jnp.arange(S)[None, :, None] == batch.subgoal[:, None, None]) & batch.next_avail[:, None, :]
+        tr = SMDPTransition(obs=self.option_input(batch.obs, batch.subgoal), action=batch.subgoal * O + batch.option,
+                            reward=batch.reward, discount=batch.discount,
+                            next_obs=self.option_input(batch.next_obs, batch.subgoal), next_mask=mask.reshape(-1, S * O))
+        ready = replay.can_sample(option_replay, cfg.batch_size)
+        return dqn.update(option_dqn, cfg, tr, w * ready)[0]
+
+    def _update_slots(self, g, o, init):
+        """(subgoal, slot, weight) [K] of the learners that take a DDPG step this env step."""
+        c, S, O = self.config, self.S, self.O
+        if c.option_updates == "all":   # every trained option whose initiation set holds s, and the running one
+            gs, os_ = np.divmod(np.arange(S * O), O)
+            running = (gs == g) & (os_ == o)
+            w = (self.options_trained_in_tree(init) | running) & jnp.asarray(self.tree_subgoals)[gs]
+            return jnp.asarray(gs), jnp.asarray(os_), w.astype(jnp.float32)
+        # DSC-ICLR: the running option, and its subgoal's global option while another one runs.
+        return (jnp.stack([g, g]), jnp.stack([o, jnp.int32(0)]),
+                jnp.stack([jnp.float32(1), (o != 0).astype(jnp.float32)]))
+
+    def options_trained_in_tree(self, init: jax.Array) -> jax.Array:
+        """[S * O] the flattened initiation predicates (`init` already requires a trained slot)."""
+        return init.reshape(-1)
+
+    def _update_learners(self, learners, data: opt.OptionData, table: opt.OptionTable, buf, g, o, init, key):
+        """One DDPG step of each learner `_update_slots` picks, each on a batch of its own data."""
+        cfg = self.ddpg_config
+        gs, os_, weights = self._update_slots(g, o, init)
+
+        def one(g, o, weight, key):
+            batch, valid = self._learner_batch(data, buf, g, o, key)
+            achieved_g = self.env.flags(batch.next_obs)[:, g]
+            done = opt.termination_of(table, g, o, self.env.xy(batch.next_obs), achieved_g)
+            tr = Transition(obs=batch.obs, action=batch.action, reward=jnp.where(done, 0.0, -1.0),
+                            discount=jnp.where(done, 0.0, self.config.gamma), next_obs=batch.next_obs)
+            learner = jax.tree.map(lambda x: x[g, o], learners)
+            return ddpg.update(learner, cfg, tr, valid * weight)[0]
+
+        updated = jax.vmap(one)(gs, os_, weights, jax.random.split(key, gs.shape[0]))
+        rows = jnp.where(weights > 0, gs, self.S)          # out of bounds: dropped, so slots never collide
+        return jax.tree.map(lambda x, y: x.at[rows, os_].set(y, mode="drop"), learners, updated)
+
+    def _learner_batch(self, data: opt.OptionData, buf, g, o, key):
+        """(EnvTransition [B], weight [B]) for learner (g, o): uniform over the replay for a global
+        option, over its ring of remembered transitions for a learned one; weight 0 until the
+        source holds a batch, and for ring entries the replay has overwritten since."""
+        B, cap, M = self.ddpg_config.batch_size, buf.capacity, self.memory
+        k_ring, k_all = jax.random.split(key)
+        count = data.count[g, o]
+        n_ring = data.index[g, o, jax.random.randint(k_ring, (B,), 0, jnp.maximum(jnp.minimum(count, M), 1))]
+        n_all = buf.added - 1 - jax.random.randint(k_all, (B,), 0, jnp.maximum(buf.size, 1))
+        ring = o > 0
+        n = jnp.where(ring, n_ring, n_all)
+        valid = jnp.where(ring, (count >= B) & (buf.added - n <= cap), buf.size >= B)
+        batch = jax.tree.map(lambda column: column[jnp.maximum(n, 0) % cap], buf.data)
+        return batch, valid.astype(jnp.float32)
 
     def _collect_examples(self, table, ctl, g, o, xy, next_xy, window_xy, window_n, init, next_init,
                           g_hit, reached, timed_out, opt_end, opt_obs):
         """Classifier examples: gestation hits of the frontier option, and the initiation period."""
         c, W = self.config, self.config.positive_window
-        # Gestation (DSC): while the global option runs, the frontier option's termination
-        # region is entered -> the last W positions before the hit are positives.
+        # Gestation (DSC): whichever option runs, entering the frontier option's termination
+        # region (g itself for slot 1, the previous slot's initiation set for chain slots) makes
+        # the last W positions before the hit positives; the option that got there is a trigger.
         u = table.frontier[g]
         uu = jnp.maximum(u, 0)
         parent = jnp.maximum(uu - 1, 0)
         entered = jnp.where(uu == 1, g_hit, ~init[g, parent] & next_init[g, parent])
-        hit = (o == 0) & (u >= 1) & entered & ~table.hit_latch[g, uu] & (table.hits[g, uu] < c.gestation)
+        hit = (u >= 1) & entered & ~table.hit_latch[g, uu] & (table.hits[g, uu] < c.gestation)
         recent = jnp.arange(W) < jnp.minimum(window_n, W)
         # Initiation period: a success adds its start and visited positions as positives,
         # a timeout adds its start as a negative.
@@ -392,10 +503,14 @@ class LDSC:
         positive = jnp.concatenate([jnp.ones(W, bool), ~failure[None]])
         valid = jnp.concatenate([recent & (hit | success), (success | failure)[None]])
         table = opt.add_examples(table, g, slot, pts, positive, valid)
+        k = jnp.minimum(table.hits[g, uu], c.gestation - 1)
+        trigger_obs = table.trigger_obs.at[g, uu, k].set(jnp.where(hit, opt_obs, table.trigger_obs[g, uu, k]))
+        trigger_option = table.trigger_option.at[g, uu, k].set(jnp.where(hit, o, table.trigger_option[g, uu, k]))
         hits = table.hits.at[g, uu].add(hit)
         period_done = table.init_execs[g, o] + in_period
         return table.replace(
             hits=hits, hit_latch=table.hit_latch.at[g, uu].set(table.hit_latch[g, uu] | hit),
+            trigger_obs=trigger_obs, trigger_option=trigger_option,
             needs_fit=table.needs_fit.at[g, uu].set(table.needs_fit[g, uu] | (hit & (hits[g, uu] >= c.gestation)))
             .at[g, o].set(table.needs_fit[g, o] | success | failure),
             init_execs=table.init_execs.at[g, o].set(period_done),
@@ -403,13 +518,23 @@ class LDSC:
             successes=table.successes.at[g, o].add(opt_end & reached))
 
     # ------------------------------------------------------ structural work
+    def pending_structural(self, state: LDSCState) -> jax.Array:
+        """Whether `structural_update` has work (some classifier asked for a fit)."""
+        return jnp.any(state.options.needs_fit)
+
+    def pending_fill(self, state: LDSCState) -> jax.Array:
+        """Whether `fill_option_data` has work (a new option's data is still to be gathered)."""
+        return jnp.any(state.options.needs_fill)
+
     def structural_update(self, state: LDSCState) -> LDSCState:
         """Fit the classifiers that asked for it; turn finished gestations into options.
 
-        A newly trained option copies the global learner of its subgoal (actor, critic and
-        targets; fresh optimiser and noise) and the next slot of the chain starts gestating,
-        unless the new initiation set already holds `chain_coverage` of the positions from
-        which the subgoal was chosen, or the subgoal's option budget is spent.
+        A newly trained option copies the global learner of its subgoal (actor, critic, targets
+        and exploration scale, as DSC; fresh optimiser and noise), gets its row of the option
+        DQN (value `option_init_q`, or the best value of the options that triggered it), and
+        the next slot of the chain starts gestating, unless the new initiation set already holds
+        `chain_coverage` of the positions from which the subgoal was chosen, or the subgoal's
+        option budget is spent.
         """
         c, S, O = self.config, self.S, self.O
         table = state.options
@@ -427,15 +552,82 @@ class LDSC:
         frontier = jnp.where(finished, jnp.where(stop, -1, nxt), table.frontier).astype(jnp.int32)
         created = table.created | (jax.nn.one_hot(nxt, O, dtype=bool) & (finished & ~stop)[:, None])
 
-        fresh = jax.vmap(jax.vmap(lambda k: ddpg.init(k, c.ddpg, self.obs_size, self.env.action_size)))(
+        fresh = jax.vmap(jax.vmap(lambda k: ddpg.init(k, self.ddpg_config, self.obs_size, self.env.action_size)))(
             jax.random.split(jax.random.fold_in(state.key, 7), S * O).reshape(S, O, -1))
         glob = jax.tree.map(lambda x: jnp.broadcast_to(x[:, :1], x.shape), state.learners)
         copied = fresh.replace(actor_params=glob.actor_params, critic_params=glob.critic_params,
                                target_actor_params=glob.target_actor_params,
-                               target_critic_params=glob.target_critic_params)
+                               target_critic_params=glob.target_critic_params, epsilon=glob.epsilon)
         sel = lambda new, old: jnp.where(newly.reshape(newly.shape + (1,) * (new.ndim - 2)), new, old)
         learners = jax.tree.map(sel, copied, state.learners)
+        option_dqn = self._new_option_values(state.option_dqn, table, newly)
         table = table.replace(classifier=clf, trained=trained, frontier=frontier, created=created,
-                              needs_fit=jnp.zeros_like(table.needs_fit),
+                              needs_fit=jnp.zeros_like(table.needs_fit), needs_fill=table.needs_fill | newly,
                               created_at=jnp.where(newly, state.env_steps, table.created_at))
-        return state.replace(options=table, learners=learners)
+        return state.replace(options=table, learners=learners, option_dqn=option_dqn,
+                             option_replay=self._reassess_option_replay(state.option_replay, table))
+
+    def _reassess_option_replay(self, buf: replay.ReplayBuffer, table: opt.OptionTable) -> replay.ReplayBuffer:
+        """The option replay with `next_avail` recomputed under the table's classifiers."""
+        rows = buf.data
+        block = 256 if buf.capacity % 256 == 0 else buf.capacity
+        def avail(args):
+            next_obs, g = args
+            return opt.available_at(table, self.env.xy(next_obs), self.env.flags(next_obs), g)
+        split = lambda x: x.reshape((-1, block) + x.shape[1:])
+        next_avail = jax.lax.map(avail, (split(rows.next_obs), split(rows.subgoal))).reshape(rows.next_avail.shape)
+        return buf.replace(data=rows.replace(next_avail=next_avail))
+
+    def trigger_values(self, option_dqn: dqn.DQNState, table: opt.OptionTable) -> jax.Array:
+        """[S, O] the best value, among each slot's gestation hits, of the option that caused the
+        hit, at the state it started from (DSC's `get_init_q_value_for_new_option`)."""
+        S, O, G = self.S, self.O, self.config.gestation
+        g = jnp.broadcast_to(jnp.arange(S)[:, None, None], (S, O, G))
+        q = self.option_values(option_dqn.params, table.trigger_obs, g)                   # [S, O, G, O]
+        q = jnp.take_along_axis(q, table.trigger_option[..., None], axis=-1)[..., 0]
+        recorded = jnp.arange(G) < jnp.minimum(table.hits, G)[..., None]
+        return jnp.where(recorded.any(-1), jnp.max(jnp.where(recorded, q, -jnp.inf), axis=-1), 0.0)
+
+    def _new_option_values(self, option_dqn: dqn.DQNState, table: opt.OptionTable, newly: jax.Array) -> dqn.DQNState:
+        """The option DQN with the output of every newly trained slot reset: zero weights and a
+        bias of its initial value, in the online and target networks (a fresh output row, as
+        DSC's `initialize_with_smaller_network`; its weights are zeroed so the value starts at
+        exactly that number everywhere)."""
+        value = (self.trigger_values(option_dqn, table) if self.config.option_init_q is None
+                 else jnp.full(newly.shape, self.config.option_init_q)).reshape(-1)
+        new = newly.reshape(-1)
+
+        def reset(params):
+            (name, mlp), = params["params"].items()
+            last = f"Dense_{sum(k.startswith('Dense_') for k in mlp) - 1}"
+            layer = mlp[last]
+            layer = {"kernel": jnp.where(new[None, :], 0.0, layer["kernel"]),
+                     "bias": jnp.where(new, value, layer["bias"])}
+            return {**params, "params": {name: {**mlp, last: layer}}}
+
+        return option_dqn.replace(params=reset(option_dqn.params), target_params=reset(option_dqn.target_params))
+
+    def fill_option_data(self, state: LDSCState) -> LDSCState:
+        """Gather the data of one newly trained option (the first pending one): the replay rows
+        that start inside its initiation set, oldest first, the most recent `option_memory`
+        kept (DSC relabels the global option's buffer into a new option's own)."""
+        table, buf, data = state.options, state.replay, state.option_data
+        S, O, M, cap = self.S, self.O, self.memory, buf.capacity
+        pending = table.needs_fill.reshape(-1)
+        flat = jnp.argmax(pending)
+        g, o = flat // O, flat % O
+        clf = jax.tree.map(lambda leaf: leaf[g, o], table.classifier)
+        age_order = (buf.insert_idx - buf.size + jnp.arange(cap)) % cap          # oldest row first
+        filled = jnp.arange(cap) < buf.size
+        inside = classifiers.predict_many(clf, self.env.xy(buf.data.obs[age_order])) & filled
+        pos = jnp.cumsum(inside) - 1
+        total = jnp.sum(inside)
+        skip = jnp.maximum(total - M, 0)
+        numbers = buf.added - buf.size + jnp.arange(cap)
+        ring = jnp.zeros(M, jnp.int32).at[jnp.where(inside & (pos >= skip), pos - skip, M)].set(numbers, mode="drop")
+        any_pending = pending.any()
+        data = data.replace(index=data.index.at[g, o].set(jnp.where(any_pending, ring, data.index[g, o])),
+                            count=data.count.at[g, o].set(jnp.where(any_pending, jnp.minimum(total, M),
+                                                                    data.count[g, o]).astype(jnp.int32)))
+        table = table.replace(needs_fill=table.needs_fill.at[g, o].set(False))
+        return state.replace(option_data=data, options=table)

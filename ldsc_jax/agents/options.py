@@ -38,9 +38,40 @@ class OptionTable:
     starts_xy: jax.Array        # [S, M, 2] positions where subgoal g was chosen
     starts_n: jax.Array         # [S] int32 (total recorded; ring of M)
     created_at: jax.Array       # [S, O] int32: env step at which the classifier was first fitted (-1)
+    trigger_obs: jax.Array      # [S, O, G, obs]: where the option that caused each gestation hit started
+    trigger_option: jax.Array   # [S, O, G] int32: that option's slot (DSC's `final_transitions`)
+    needs_fill: jax.Array       # [S, O] bool: newly trained; its learner's data is still to be gathered
 
 
-def init_table(n_subgoals: int, n_slots: int, capacity: int, start_memory: int, tree_subgoals: jax.Array) -> OptionTable:
+@struct.dataclass
+class OptionData:
+    """Which shared-replay transitions each option learns from (DSC keeps a buffer per option).
+
+    `index[g, o]` is a ring of insertion numbers (see `replay.ReplayBuffer.added`) of the
+    transitions that started inside the option's initiation set, or while it ran; slot 0 (the
+    global option, initiation everywhere) learns from the whole replay and keeps no ring."""
+
+    index: jax.Array            # [S, O, M] int32
+    count: jax.Array            # [S, O] int32: entries written (ring position = count % M)
+
+
+def init_data(n_subgoals: int, n_slots: int, memory: int) -> OptionData:
+    return OptionData(index=jnp.zeros((n_subgoals, n_slots, memory), jnp.int32),
+                      count=jnp.zeros((n_subgoals, n_slots), jnp.int32))
+
+
+def record_data(data: OptionData, member: jax.Array, insertion: jax.Array) -> OptionData:
+    """Append insertion number `insertion` to the ring of every slot where `member` [S, O] holds."""
+    M = data.index.shape[-1]
+    S, O = member.shape
+    pos = data.count % M
+    old = jnp.take_along_axis(data.index, pos[..., None], axis=-1)[..., 0]
+    index = data.index.at[jnp.arange(S)[:, None], jnp.arange(O)[None, :], pos].set(jnp.where(member, insertion, old))
+    return OptionData(index=index, count=data.count + member.astype(jnp.int32))
+
+
+def init_table(n_subgoals: int, n_slots: int, capacity: int, start_memory: int, tree_subgoals: jax.Array,
+               gestation: int = 1, obs_size: int = 1) -> OptionTable:
     """Empty repertoire: every subgoal of the tree has its global option and a gestating goal option."""
     S, O, C = n_subgoals, n_slots, capacity
     slot0 = jnp.zeros((S, O), bool).at[:, 0].set(True)
@@ -55,7 +86,9 @@ def init_table(n_subgoals: int, n_slots: int, capacity: int, start_memory: int, 
         examples_xy=jnp.zeros((S, O, C, 2)), examples_pos=jnp.zeros((S, O, C), bool),
         examples_valid=jnp.zeros((S, O, C), bool), examples_next=zeros_i, classifier=empty,
         executions=zeros_i, successes=zeros_i, starts_xy=jnp.zeros((S, start_memory, 2)),
-        starts_n=jnp.zeros((S,), jnp.int32), created_at=jnp.full((S, O), -1, jnp.int32))
+        starts_n=jnp.zeros((S,), jnp.int32), created_at=jnp.full((S, O), -1, jnp.int32),
+        trigger_obs=jnp.zeros((S, O, gestation, obs_size)), trigger_option=jnp.zeros((S, O, gestation), jnp.int32),
+        needs_fill=jnp.zeros((S, O), bool))
 
 
 def in_initiation(table: OptionTable, xy: jax.Array) -> jax.Array:
@@ -85,6 +118,14 @@ def termination_of(table: OptionTable, g: jax.Array, o: jax.Array, xy: jax.Array
 def available(table: OptionTable, init: jax.Array, term: jax.Array, g: jax.Array) -> jax.Array:
     """[O] options that subgoal g may start here: trained, initiation true, termination false."""
     return table.trained[g] & init[g] & ~term[g]
+
+
+def available_at(table: OptionTable, xy: jax.Array, achieved: jax.Array, g: jax.Array) -> jax.Array:
+    """[B, O] options of subgoal g[b] available at xy[b] with flags achieved[b] (batched, current classifiers)."""
+    def one(p, flags, gb):
+        init = in_initiation(table, p)
+        return available(table, init, termination(init, flags), gb)
+    return jax.vmap(one)(xy, achieved, g)
 
 
 def add_examples(table: OptionTable, g, o, xy: jax.Array, positive: jax.Array, valid: jax.Array) -> OptionTable:

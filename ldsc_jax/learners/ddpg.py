@@ -17,7 +17,7 @@ import optax
 from flax import struct
 
 from ldsc_jax.learners.types import Transition
-from ldsc_jax.networks import Actor, Critic, mlp_layer_sizes
+from ldsc_jax.networks import ACTOR_NORMS, Actor, Critic, mlp_layer_sizes, mlp_norm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +25,7 @@ class DDPGConfig:
     """DDPG hyper-parameters (defaults: DDPG paper / Deep Skill Chaining)."""
 
     hidden: Sequence[int] = (400, 300)  # actor and critic hidden widths
+    actor_norm: str = "layer"  # after each hidden ReLU of the actor: "none", "layer" or "batch" (DSC: batch)
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
     critic_weight_decay: float = 1e-2  # PyTorch-Adam-style L2: wd * params added to the gradient
@@ -34,15 +35,21 @@ class DDPGConfig:
     ou_theta: float = 0.15
     ou_sigma: float = 0.2
     ou_dt: float = 1e-2
+    ou_reset: bool = False  # zero the OU state at every episode start (DDPG's practice; DSC never resets it)
     eps_start: float = 1.0  # scale of the OU noise
-    eps_decay: float = 1e-5  # linear decrement per exploring `act` call
+    eps_decay: float = 1e-5  # linear decrement per exploring `act` call (DSC: global options)
+    eps_decay_option: float = 2e-5  # the same for learned options (DSC: OPTION_LINEAR_EPS_DECAY)
     eps_min: float = 0.0
     action_l2: float = 0.0  # actor loss += action_l2 * mean(mu(s)^2) (HER's DDPG uses 1.0; DSC has none)
+
+    def __post_init__(self):
+        if self.actor_norm not in ACTOR_NORMS:
+            raise ValueError(f"DDPGConfig.actor_norm must be one of {', '.join(ACTOR_NORMS)}, got {self.actor_norm!r}")
 
 
 @struct.dataclass
 class DDPGState:
-    actor_params: dict
+    actor_params: dict           # flax variables: "params" (and "batch_stats" with a BatchNorm actor)
     critic_params: dict
     target_actor_params: dict
     target_critic_params: dict
@@ -55,7 +62,7 @@ class DDPGState:
 
 def _actor(params) -> Actor:
     *hidden, action_size = mlp_layer_sizes(params)
-    return Actor(action_size=action_size, hidden=tuple(hidden))
+    return Actor(action_size=action_size, hidden=tuple(hidden), norm=mlp_norm(params))
 
 
 def _critic(config: DDPGConfig) -> Critic:
@@ -78,7 +85,8 @@ def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) ->
     """Fresh learner; target networks start as copies of the online networks."""
     actor_key, critic_key = jax.random.split(key)
     obs = jnp.zeros((obs_size,))
-    actor_params = Actor(action_size=action_size, hidden=tuple(config.hidden)).init(actor_key, obs)
+    actor_params = Actor(action_size=action_size, hidden=tuple(config.hidden), norm=config.actor_norm).init(
+        actor_key, obs)
     critic_params = _critic(config).init(critic_key, obs, jnp.zeros((action_size,)))
     actor_tx, critic_tx = _optimizers(config)
     return DDPGState(
@@ -86,7 +94,7 @@ def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) ->
         critic_params=critic_params,
         target_actor_params=actor_params,
         target_critic_params=critic_params,
-        actor_opt_state=actor_tx.init(actor_params),
+        actor_opt_state=actor_tx.init(actor_params["params"]),
         critic_opt_state=critic_tx.init(critic_params),
         ou_noise=jnp.zeros((action_size,)),
         epsilon=jnp.float32(config.eps_start),
@@ -95,8 +103,19 @@ def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) ->
 
 
 def greedy_action(params, obs: jax.Array) -> jax.Array:
-    """Deterministic actor output mu(obs) in [-1, 1] (works for any leading batch shape)."""
+    """Deterministic actor output mu(obs) in [-1, 1] (works for any leading batch shape); a
+    BatchNorm actor uses its running averages, as DSC's acts in eval mode."""
     return _actor(params).apply(params, obs)
+
+
+def _actor_on_batch(params, obs: jax.Array, mask: jax.Array) -> tuple[jax.Array, dict]:
+    """mu(obs) for a training batch [B, obs] and the actor's variables afterwards: a BatchNorm
+    actor normalises with the statistics of the rows where `mask` holds and updates its running
+    averages (PyTorch's train mode); other actors are plain `greedy_action`."""
+    if "batch_stats" not in params:
+        return greedy_action(params, obs), params
+    mu, updated = _actor(params).apply(params, obs, train=True, mask=mask, mutable=["batch_stats"])
+    return mu, {**params, **updated}
 
 
 def ou_step(noise: jax.Array, key: jax.Array, config: DDPGConfig) -> jax.Array:
@@ -110,26 +129,33 @@ def ou_step(noise: jax.Array, key: jax.Array, config: DDPGConfig) -> jax.Array:
 
 
 def act(
-    state: DDPGState, config: DDPGConfig, obs: jax.Array, key: jax.Array, explore: bool | jax.Array
+    state: DDPGState, config: DDPGConfig, obs: jax.Array, key: jax.Array, explore: bool | jax.Array,
+    eps_decay: float | jax.Array | None = None,
 ) -> tuple[jax.Array, DDPGState]:
     """Action for a single obs [obs_size].
 
     When exploring: clip(mu(obs) + epsilon * ou, -1, 1) with the OU process advanced one step,
-    then epsilon <- max(epsilon - eps_decay, eps_min). Otherwise mu(obs) and the state is
-    returned unchanged. `explore` may be a traced bool.
+    then epsilon <- max(epsilon - eps_decay, eps_min) (`eps_decay` defaults to
+    `config.eps_decay`). Otherwise mu(obs) and the state is returned unchanged. `explore` may
+    be a traced bool.
     """
     explore = jnp.asarray(explore, bool)
     noise = jnp.where(explore, ou_step(state.ou_noise, key, config), state.ou_noise)
     mu = greedy_action(state.actor_params, obs)
     action = jnp.where(explore, jnp.clip(mu + state.epsilon * noise, -1.0, 1.0), mu)
-    decayed = jnp.maximum(state.epsilon - config.eps_decay, config.eps_min)
+    decay = config.eps_decay if eps_decay is None else eps_decay
+    decayed = jnp.maximum(state.epsilon - decay, config.eps_min)
     epsilon = jnp.where(explore, decayed, state.epsilon).astype(jnp.float32)
     return action, state.replace(ou_noise=noise, epsilon=epsilon)
 
 
-def td_target(state: DDPGState, config: DDPGConfig, batch: Transition) -> jax.Array:
-    """y = r + discount * Q'(s', mu'(s')), with `batch.discount` = gamma^k * (1 - done) given."""
-    next_action = greedy_action(state.target_actor_params, batch.next_obs)
+def td_target(state: DDPGState, config: DDPGConfig, batch: Transition, mask: jax.Array | None = None) -> jax.Array:
+    """y = r + discount * Q'(s', mu'(s')), with `batch.discount` = gamma^k * (1 - done) given.
+
+    A BatchNorm target actor normalises with the statistics of the next observations (rows
+    where `mask` holds), as DSC's target actor, which stays in train mode."""
+    mask = jnp.ones(batch.reward.shape, bool) if mask is None else mask
+    next_action, _ = _actor_on_batch(state.target_actor_params, batch.next_obs, mask)
     next_q = _critic(config).apply(state.target_critic_params, batch.next_obs, next_action)
     return batch.reward + batch.discount * next_q
 
@@ -147,9 +173,9 @@ def update(
     if weight is None:
         weight = jnp.ones_like(batch.reward)
     critic = _critic(config)
-    actor = _actor(state.actor_params)
     actor_tx, critic_tx = _optimizers(config)
-    y = jax.lax.stop_gradient(td_target(state, config, batch))
+    mask = weight > 0
+    y = jax.lax.stop_gradient(td_target(state, config, batch, mask))
 
     def critic_loss_fn(params):
         q = critic.apply(params, batch.obs, batch.action)
@@ -160,20 +186,21 @@ def update(
     critic_params = optax.apply_updates(state.critic_params, updates)
 
     def actor_loss_fn(params):
-        mu = actor.apply(params, batch.obs)
+        mu, variables = _actor_on_batch({**state.actor_params, "params": params}, batch.obs, mask)
         q_pi = critic.apply(critic_params, batch.obs, mu)
-        return _weighted_mean(weight, config.action_l2 * jnp.mean(mu ** 2, axis=-1) - q_pi)
+        return _weighted_mean(weight, config.action_l2 * jnp.mean(mu ** 2, axis=-1) - q_pi), variables
 
-    actor_loss, grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
-    updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
-    actor_params = optax.apply_updates(state.actor_params, updates)
+    (actor_loss, variables), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params["params"])
+    updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params["params"])
+    actor_params = {**variables, "params": optax.apply_updates(state.actor_params["params"], updates)}
+    # Targets track the parameters only (DSC's soft update skips BatchNorm's running averages).
+    target_actor_params = {**state.target_actor_params, "params": optax.incremental_update(
+        actor_params["params"], state.target_actor_params["params"], config.tau)}
 
     new_state = state.replace(
         actor_params=actor_params,
         critic_params=critic_params,
-        target_actor_params=optax.incremental_update(
-            actor_params, state.target_actor_params, config.tau
-        ),
+        target_actor_params=target_actor_params,
         target_critic_params=optax.incremental_update(
             critic_params, state.target_critic_params, config.tau
         ),
