@@ -21,6 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from experiments.train import EXIT_BAD_INPUT, config_from_dict
+from ldsc_jax.checkpoint import FormatError, check_format
 
 
 def checkpoint_dir(path: Path) -> Path:
@@ -43,6 +44,7 @@ def load_trainer(path: Path, step: int | None = None):
         raise FileNotFoundError(f"{path}: no checkpoint found (expected a run directory or its checkpoints/)")
     meta = ckpt.restore_meta(step)
     ckpt.close()
+    check_format(meta.get("format"), str(checkpoint_dir(path)))
     config = config_from_dict(meta["config"])
     scratch = Path(tempfile.mkdtemp(prefix="ldsc_inspect_"))
     if meta.get("layout_text") and not _is_known_map(config.map):

@@ -25,6 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ldsc_jax.checkpoint import RUN_FORMAT, FormatError, check_format
 from experiments.train import (BadInput, EXIT_BAD_INPUT, RunSpec, add_device_args, apply_overrides,
                                check_checkpoint, check_init_from, device_args,
                                run, validate_config)
@@ -129,7 +130,7 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
     import jax
     out.mkdir(parents=True, exist_ok=True)
     if not resume and jax.process_index() == 0:
-        (out / "sweep.json").write_text(json.dumps(dataclasses.asdict(sweep), indent=2))
+        (out / "sweep.json").write_text(json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
     summaries = []
     for map_name, method, label, init_from in grid(sweep):
         run_dir = out / Path(map_name).stem / label
@@ -167,22 +168,29 @@ def episodes_to(episodes: list[dict], seed: int, level: float = 0.9, window: int
     return float(hit[0] + window) if len(hit) else float("nan")
 
 
-def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1) -> list[dict[str, Any]]:
-    """Table I rows: final greedy evaluation and training returns, mean and std over seeds."""
+def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int = 50) -> list[dict[str, Any]]:
+    """Table I rows: the final greedy evaluation and the training episodes, summarised over
+    seeds (mean, std, 95% interval of the mean)."""
+    from ldsc_jax.stats import summarize
     rows = []
     for r in runs:
         ev = r["summary"]["final_eval"]
         success = np.array(ev["success_rate"]) * 100
         steps = np.array(ev["steps"], float)
         seeds = r["summary"]["seeds"]
-        returns = np.array([np.mean([e["episode_return"] for e in r["episodes"] if e["seed"] == s] or [np.nan])
-                            for s in range(seeds)])
+        by_seed = [[e for e in r["episodes"] if e["seed"] == s] for s in range(seeds)]
+        returns = np.array([np.mean([e["episode_return"] for e in eps]) if eps else np.nan for eps in by_seed])
+        train_success = np.array([100 * np.mean([e["success"] for e in eps[-last:]]) if eps else np.nan
+                                  for eps in by_seed])
         to90 = np.array([episodes_to(r["episodes"], s) for s in range(seeds)])
+        sr, st, rw, ts = summarize(success), summarize(steps), summarize(returns), summarize(train_success)
         rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
-                         success_mean=success.mean(), success_std=success.std(),
-                         steps_mean=steps.mean(), steps_std=steps.std(),
-                         sim_seconds_mean=steps.mean() * step_seconds, sim_seconds_std=steps.std() * step_seconds,
-                         avg_reward_mean=np.nanmean(returns), avg_reward_std=np.nanstd(returns),
+                         eval_episodes=ev.get("eval_episodes"),
+                         success_mean=sr["mean"], success_std=sr["std"], success_ci95=sr["ci95"],
+                         steps_mean=st["mean"], steps_std=st["std"], steps_ci95=st["ci95"],
+                         sim_seconds_mean=st["mean"] * step_seconds, sim_seconds_std=st["std"] * step_seconds,
+                         train_success_last_mean=ts["mean"], train_success_last_std=ts["std"],
+                         avg_reward_mean=rw["mean"], avg_reward_std=rw["std"],
                          episodes_to_90_mean=np.nanmean(to90) if np.isfinite(to90).any() else float("nan"),
                          seeds_reaching_90=int(np.isfinite(to90).sum()),
                          episodes=int(min(r["summary"]["episodes_per_seed"])),
@@ -200,23 +208,29 @@ def write_results(out: Path, sweep: SweepConfig) -> None:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    lines = ["| map | method | success rate % | completion time (steps) | time (sim. s) | average reward | "
-             "episodes to 90% (seeds) | episodes | env steps / seed | wall (s) | paper success % | paper time |",
+    lines = ["| map | method | greedy success % (95% CI) | completion time (steps) | training success, last 50 % | "
+             "average reward | episodes to 90% (seeds) | episodes | env steps / seed | wall (s) | "
+             "paper success % | paper time |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
         to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
-        lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
-                     f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['sim_seconds_mean']:.1f} ± "
-                     f"{r['sim_seconds_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
+        ci = f" ({r['success_mean'] - r['success_ci95']:.0f}-{r['success_mean'] + r['success_ci95']:.0f})" \
+            if np.isfinite(r["success_ci95"]) else ""
+        lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
+                     f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['train_success_last_mean']:.1f} ± "
+                     f"{r['train_success_last_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
                      f"{to90} | {r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | "
                      f"{paper[0]} | {paper[1]} |")
-    lines += ["", f"Seeds per run: {rows[0]['seeds']}. Success rate and completion time come from the final "
-              "greedy evaluation (failed episodes count as the time limit); average reward is the mean "
-              "training-episode return; ± is the standard deviation over seeds; one env step is 0.1 s of "
-              "simulated time; episodes to 90% is the first training episode at which the last 10 episodes' "
-              "success rate reaches 90%, averaged over the seeds that got there (their count in brackets). "
-              "Paper columns: Table I of the LDSC paper (its 'Time (s)' is undefined there)."]
+    n_eval = rows[0]["eval_episodes"]
+    lines += ["", f"Seeds per run: {rows[0]['seeds']}. Greedy success and completion time come from the final "
+              f"greedy evaluation ({n_eval or '?'} episodes per seed and task; failed episodes count as the time "
+              "limit); ± is the standard deviation over seeds and the brackets the 95% t-interval of the mean; "
+              "training success is each seed's last 50 training episodes (exploring); average reward is the "
+              "mean training-episode return; episodes to 90% is the first training episode at which the last "
+              "10 episodes' success rate reaches 90%, averaged over the seeds that got there (their count in "
+              "brackets). Paper columns: Table I of the LDSC paper; its 'Time (s)' is not defined there (some "
+              "of its values exceed the 1,000-step limit), so it is not comparable with ours."]
     lines += task_table(runs)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     plot_curves(runs, out / "reward_curves.png")
@@ -314,8 +328,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
-        saved = json.loads((out / "sweep.json").read_text())
-        return _from_dict(saved), out, True, not args.no_progress, devices
+        try:
+            saved = json.loads((out / "sweep.json").read_text())
+            check_format(saved.pop("format", None), str(out / "sweep.json"))
+            sweep = _from_dict(saved)
+        except FormatError as err:
+            raise BadInput(str(err)) from None
+        except (json.JSONDecodeError, TypeError, KeyError) as err:
+            raise BadInput(f"{out / 'sweep.json'}: cannot read the sweep's settings ({err})") from None
+        return sweep, out, True, not args.no_progress, devices
     if out.exists() and any(out.iterdir()):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
     sweep = PRESETS[args.preset]
@@ -354,7 +375,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    sweep_run(sweep, out, resume=resume, progress=progress, devices=devices)
+    try:
+        sweep_run(sweep, out, resume=resume, progress=progress, devices=devices)
+    except BadInput as err:      # a run folder of another format, say
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print((out / "results.md").read_text())
     print(f"results in {out}/ (results.md, results.csv, reward_curves.png, one folder per run)")
     return 0

@@ -20,6 +20,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ldsc_jax.checkpoint import RUN_FORMAT, FormatError, check_format
+
 EXIT_BAD_INPUT = 2
 
 
@@ -149,6 +151,11 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
     ckpt = Checkpoints(out / "checkpoints")
     chunk, wall = 0, 0.0
     if resuming:
+        try:
+            check_format(ckpt.restore_meta().get("format"), str(out / "checkpoints"))
+        except FormatError as err:
+            ckpt.close()
+            raise BadInput(str(err)) from None
         # Onto this trainer's devices, whatever the count the checkpoint was saved from.
         state, meta = ckpt.restore(trainer.abstract_state())
         chunk, wall = meta["chunk"], meta["wall_s"]
@@ -159,7 +166,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
         if transferring:
             state, transfer = init_from(trainer, state, Path(spec.init_from), old_trainer)
         if _primary():
-            (out / "config.json").write_text(json.dumps({"config": config_to_dict(config),
+            (out / "config.json").write_text(json.dumps({"format": RUN_FORMAT, "config": config_to_dict(config),
                                                          "run": dataclasses.asdict(spec)}, indent=2))
             if transfer is not None:
                 (out / "transfer.json").write_text(json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
@@ -273,7 +280,7 @@ def _meta(config, spec, chunk, wall) -> dict[str, Any]:
     import envs_mjx
     from ldsc_jax.tree import resolve_tree_path
     tree = resolve_tree_path(config.tree, Path(config.map).stem) if config.method == "ldsc" else None
-    return dict(config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall,
+    return dict(format=RUN_FORMAT, config=config_to_dict(config), run=dataclasses.asdict(spec), chunk=chunk, wall_s=wall,
                 layout_text=envs_mjx.map_path(config.map).read_text(),
                 tree_json=Path(tree).read_text() if tree else None)
 
@@ -339,8 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.resume:
             if not (out / "config.json").exists():
                 raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
-            saved = json.loads((out / "config.json").read_text())
-            config, spec = config_from_dict(saved["config"]), RunSpec(**saved["run"])
+            config, spec = load_run_config(out)
         else:
             if out.exists() and any(out.iterdir()):
                 raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
@@ -369,6 +375,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps({k: summary[k] for k in ("map", "seeds", "devices", "env_steps_per_seed", "train_wall_s",
                                               "final_eval")}))
     return 0
+
+
+def load_run_config(out: Path):
+    """(config, spec) of the run in `out` from its config.json, or BadInput (unreadable, another
+    format, unknown fields)."""
+    try:
+        saved = json.loads((out / "config.json").read_text())
+        check_format(saved.get("format"), str(out / "config.json"))
+        return config_from_dict(saved["config"]), RunSpec(**saved["run"])
+    except FormatError as err:
+        raise BadInput(str(err)) from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise BadInput(f"{out / 'config.json'}: cannot read the run's settings ({err}); "
+                       "start a new run in another --out") from None
 
 
 def check_checkpoint(path: Path, flag: str) -> None:

@@ -21,6 +21,25 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
+# The layout of a run's files (config.json, the checkpoint's state and meta). Runs of another
+# format cannot be resumed or inspected: their state has other fields. Format 1 (no "format"
+# key) is every run written before the learning fixes of issue 13.
+RUN_FORMAT = 2
+
+
+class FormatError(ValueError):
+    """A run written in another format; the message names both formats and what to do."""
+
+
+def check_format(found: Any, where: str) -> None:
+    """Raise FormatError unless `found` (a config.json's or a meta's "format") is RUN_FORMAT."""
+    if found == RUN_FORMAT:
+        return
+    version = "format 1 (written before version markers)" if found is None else f"format {found!r}"
+    raise FormatError(f"{where}: this run is in run {version}, but this ldsc-jax reads run format {RUN_FORMAT} "
+                      "(its agent state has other fields); start a new run, or resume this one with the "
+                      "ldsc-jax version that wrote it")
+
 
 class Checkpoints:
     """A directory of checkpoints indexed by training chunk."""

@@ -454,10 +454,14 @@ class LDSC:
 
         def one(g, o, weight, key):
             batch, valid = self._learner_batch(data, buf, g, o, key)
-            achieved_g = self.env.flags(batch.next_obs)[:, g]
-            done = opt.termination_of(table, g, o, self.env.xy(batch.next_obs), achieved_g)
+            ends = lambda obs: opt.termination_of(table, g, o, self.env.xy(obs), self.env.flags(obs)[:, g])
+            done = ends(batch.next_obs)
             tr = Transition(obs=batch.obs, action=batch.action, reward=jnp.where(done, 0.0, -1.0),
                             discount=jnp.where(done, 0.0, self.config.gamma), next_obs=batch.next_obs)
+            # Transitions that start where the option has already terminated say nothing about
+            # reaching its goal (DSC skips them: "don't make updates while walking around the
+            # termination set"); after a subgoal is achieved, its flag stays set in every state.
+            valid = valid * ~ends(batch.obs)
             learner = jax.tree.map(lambda x: x[g, o], learners)
             return ddpg.update(learner, cfg, tr, valid * weight)[0]
 

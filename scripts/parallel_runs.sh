@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Run many small training runs side by side on one many-core machine, each worker pinned to its
+# own cores (JAX on the CPU), and gather their summaries: what the A/B studies in
+# docs/RESULTS.md use.
+#
+#   scripts/parallel_runs.sh JOBS OUT [CORES_PER_RUN]
+#
+# JOBS: one run per line, "NAME ARGS...", ARGS passed to `python -m experiments.train` (without
+# --out); blank lines and lines starting with # are skipped. Run NAME writes OUT/NAME, resuming
+# it if it was interrupted and skipping it once finished; OUT/summaries.jsonl gets one line per
+# finished run. Worker k of the nproc/CORES_PER_RUN workers takes lines k, k + workers, ...
+set -uo pipefail
+jobs=$1; out=$2; per=${3:-2}
+mkdir -p "$out"
+workers=$(( $(nproc) / per )); [ "$workers" -ge 1 ] || workers=1
+mapfile -t lines < <(grep -v -e '^\s*$' -e '^\s*#' "$jobs")
+
+run_one() {   # CORES NAME ARGS...
+  local cores=$1 name=$2; shift 2
+  [ -f "$out/$name/summary.json" ] && return 0
+  if [ -f "$out/$name/config.json" ]; then set -- --resume; fi
+  JAX_PLATFORMS=cpu taskset -c "$cores" python3 -m experiments.train "$@" --out "$out/$name" --no-progress \
+    >> "$out/$name.log" 2>&1 || { echo "$name failed (see $out/$name.log)"; return 0; }
+  python3 -c "import json,sys; s=json.load(open(sys.argv[1]+'/summary.json')); print(json.dumps(dict(name=sys.argv[2], **s)))" \
+    "$out/$name" "$name" >> "$out/summaries.jsonl"
+}
+
+for (( k = 0; k < workers; k++ )); do
+  (
+    cores="$(( k * per ))-$(( k * per + per - 1 ))"
+    for (( j = k; j < ${#lines[@]}; j += workers )); do
+      # shellcheck disable=SC2086
+      run_one "$cores" ${lines[$j]}
+    done
+  ) &
+done
+wait
