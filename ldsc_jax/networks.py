@@ -62,8 +62,11 @@ class Actor(nn.Module):
     norm: str = "layer"
 
     @nn.compact
-    def __call__(self, obs: jax.Array, train: bool = False, mask: jax.Array | None = None) -> jax.Array:
-        return jnp.tanh(MLP(self.hidden, self.action_size, DDPG_FINAL_INIT_SCALE, self.norm)(obs, train, mask))
+    def __call__(self, obs: jax.Array, train: bool = False, mask: jax.Array | None = None,
+                 preactivation: bool = False) -> jax.Array:
+        """tanh(z) with z = MLP(obs); z itself with `preactivation=True`."""
+        z = MLP(self.hidden, self.action_size, DDPG_FINAL_INIT_SCALE, self.norm)(obs, train, mask)
+        return z if preactivation else jnp.tanh(z)
 
 
 class Critic(nn.Module):

@@ -73,8 +73,11 @@ def graft_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, 
 
 
 # OptionTable fields with a slot axis ([S, O, ...]); the rest are per subgoal or per episode.
+# The option data rings point into the old run's replay, which does not move: a transferred
+# option starts with an empty ring and fills it from the new run's transitions.
 _SLOT_FIELDS = ("created", "trained", "hits", "init_execs", "needs_fit", "examples_xy", "examples_pos",
-                "examples_valid", "examples_next", "classifier", "executions", "successes", "created_at")
+                "examples_valid", "examples_next", "classifier", "executions", "successes", "created_at",
+                "trigger_obs", "trigger_option")
 
 
 def check_transfer(new_trainer, old_trainer) -> None:

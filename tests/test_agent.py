@@ -95,22 +95,41 @@ def test_dsc_and_ddpg_pursue_only_the_final_goal():
         LDSCConfig(method="ppo")
 
 
-def test_flat_ddpg_reaches_the_nearby_goal():
-    trainer = make_train(small_config(method="ddpg", tree=None), n_seeds=2, chunk_steps=500)
-    state = trainer.init(jax.random.PRNGKey(1))
+def train_logs(config, seeds=2, chunks=12, chunk_steps=500, key=0):
+    """(trainer, final state, per-episode logs concatenated) of a small vmapped run."""
+    trainer = make_train(config, n_seeds=seeds, chunk_steps=chunk_steps)
+    state = trainer.init(jax.random.PRNGKey(key))
     logs = []
-    for _ in range(10):
+    for _ in range(chunks):
         state, log = trainer.train_chunk(state)
         logs.append(log)
-    success = np.concatenate([l.success for l in logs])
-    seed = np.concatenate([l.seed for l in logs])
-    steps = np.concatenate([l.episode_steps for l in logs])
+    cat = lambda f: np.concatenate([getattr(l, f) for l in logs])
+    return trainer, state, {f: cat(f) for f in ("seed", "success", "episode_steps")}
+
+
+@pytest.fixture(scope="module")
+def ldsc_tiny_run():
+    return train_logs(small_config(schedule_steps=6000))
+
+
+def test_ldsc_learns_the_tiny_room_on_every_seed(ldsc_tiny_run):
+    trainer, state, ep = ldsc_tiny_run
+    for s in range(2):
+        success = ep["success"][ep["seed"] == s]
+        assert success[-20:].mean() >= 0.9 and success[-20:].mean() > success[:10].mean(), (s, success)
+    assert np.asarray(state.options.trained[:, 0, 1]).all()           # every seed chained a goal option
+    greedy = trainer.evaluate_many(state, jax.random.PRNGKey(5), 10)["success"][:, 0]   # [seeds, episodes]
+    assert (greedy.mean(-1) >= 0.9).all(), greedy.mean(-1)
+
+
+def test_flat_ddpg_reaches_the_nearby_goal_on_every_seed():
+    trainer, state, ep = train_logs(small_config(method="ddpg", tree=None, schedule_steps=5000), chunks=10)
     # Random exploration already finds the goal 3 units away in about a third of the first
-    # episodes; the better seed must clearly improve on that, in success and in speed.
-    gain = [success[seed == s][-30:].mean() - success[seed == s][:20].mean() for s in range(2)]
-    best = int(np.argmax(gain))
-    assert gain[best] >= 0.25, gain
-    assert steps[seed == best][-30:].mean() < steps[seed == best][:20].mean() - 5
+    # episodes; every seed must clearly improve on that, in success and in speed.
+    for s in range(2):
+        success, steps = ep["success"][ep["seed"] == s], ep["episode_steps"][ep["seed"] == s]
+        assert success[-30:].mean() - success[:20].mean() >= 0.25, (s, success)
+        assert steps[-30:].mean() < steps[:20].mean() - 5, (s, steps)
     assert int(np.asarray(state.options.trained[:, :, 1:]).sum()) == 0      # flat: no options
 
 

@@ -268,16 +268,17 @@ def test_ddpg_target_and_losses_by_hand():
     assert int(new.n_updates) == 1
 
 
-def test_ddpg_action_l2_penalty_by_hand():
-    import dataclasses
-    config = dataclasses.replace(SMALL_DDPG, action_l2=0.5)
+def test_ddpg_action_penalties_by_hand():
+    config = dataclasses.replace(SMALL_DDPG, action_l2=0.5, preact_l2=0.2)
     state = ddpg_state_with_distinct_targets(jax.random.PRNGKey(0), config)
     batch = random_ddpg_batch(1)
     b = jax.tree.map(np.asarray, batch)
     new, metrics = ddpg_update(state, config, batch)
     mu = np_actor(state.actor_params, b.obs)
+    z = np.arctanh(np.clip(mu, -1 + 1e-7, 1 - 1e-7))
     q_pi = np_critic(new.critic_params, b.obs, mu)
-    np.testing.assert_allclose(metrics["actor_loss"], np.mean(0.5 * (mu ** 2).mean(-1) - q_pi), rtol=1e-5)
+    expected = np.mean(0.5 * (mu ** 2).mean(-1) + 0.2 * (z ** 2).mean(-1) - q_pi)
+    np.testing.assert_allclose(metrics["actor_loss"], expected, rtol=1e-4)
 
 
 def test_ddpg_soft_target_update_and_zero_weight_noop():

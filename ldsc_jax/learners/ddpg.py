@@ -41,6 +41,7 @@ class DDPGConfig:
     eps_decay_option: float = 2e-5  # the same for learned options (DSC: OPTION_LINEAR_EPS_DECAY)
     eps_min: float = 0.0
     action_l2: float = 0.0  # actor loss += action_l2 * mean(mu(s)^2) (HER's DDPG uses 1.0; DSC has none)
+    preact_l2: float = 0.0  # actor loss += preact_l2 * mean(z(s)^2), z the pre-tanh output (keeps tanh unsaturated)
 
     def __post_init__(self):
         if self.actor_norm not in ACTOR_NORMS:
@@ -109,13 +110,14 @@ def greedy_action(params, obs: jax.Array) -> jax.Array:
 
 
 def _actor_on_batch(params, obs: jax.Array, mask: jax.Array) -> tuple[jax.Array, dict]:
-    """mu(obs) for a training batch [B, obs] and the actor's variables afterwards: a BatchNorm
-    actor normalises with the statistics of the rows where `mask` holds and updates its running
-    averages (PyTorch's train mode); other actors are plain `greedy_action`."""
+    """The pre-tanh output z(obs) (mu = tanh z) for a training batch [B, obs] and the actor's
+    variables afterwards: a BatchNorm actor normalises with the statistics of the rows where
+    `mask` holds and updates its running averages (PyTorch's train mode)."""
+    actor = _actor(params)
     if "batch_stats" not in params:
-        return greedy_action(params, obs), params
-    mu, updated = _actor(params).apply(params, obs, train=True, mask=mask, mutable=["batch_stats"])
-    return mu, {**params, **updated}
+        return actor.apply(params, obs, preactivation=True), params
+    z, updated = actor.apply(params, obs, train=True, mask=mask, preactivation=True, mutable=["batch_stats"])
+    return z, {**params, **updated}
 
 
 def ou_step(noise: jax.Array, key: jax.Array, config: DDPGConfig) -> jax.Array:
@@ -155,7 +157,8 @@ def td_target(state: DDPGState, config: DDPGConfig, batch: Transition, mask: jax
     A BatchNorm target actor normalises with the statistics of the next observations (rows
     where `mask` holds), as DSC's target actor, which stays in train mode."""
     mask = jnp.ones(batch.reward.shape, bool) if mask is None else mask
-    next_action, _ = _actor_on_batch(state.target_actor_params, batch.next_obs, mask)
+    next_z, _ = _actor_on_batch(state.target_actor_params, batch.next_obs, mask)
+    next_action = jnp.tanh(next_z)
     next_q = _critic(config).apply(state.target_critic_params, batch.next_obs, next_action)
     return batch.reward + batch.discount * next_q
 
@@ -186,9 +189,11 @@ def update(
     critic_params = optax.apply_updates(state.critic_params, updates)
 
     def actor_loss_fn(params):
-        mu, variables = _actor_on_batch({**state.actor_params, "params": params}, batch.obs, mask)
+        z, variables = _actor_on_batch({**state.actor_params, "params": params}, batch.obs, mask)
+        mu = jnp.tanh(z)
         q_pi = critic.apply(critic_params, batch.obs, mu)
-        return _weighted_mean(weight, config.action_l2 * jnp.mean(mu ** 2, axis=-1) - q_pi), variables
+        penalty = config.action_l2 * jnp.mean(mu ** 2, axis=-1) + config.preact_l2 * jnp.mean(z ** 2, axis=-1)
+        return _weighted_mean(weight, penalty - q_pi), variables
 
     (actor_loss, variables), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params["params"])
     updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params["params"])
