@@ -2,6 +2,7 @@
 
     python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
+    python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -160,6 +161,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
     p_train.add_argument("--tree", default=None, help="subgoal-tree JSON for LDSC (default: the map's shipped tree)")
     p_train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_train.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
+                         help="also time this variant (overrides on top of --set) side by side in the same "
+                              "process; the first row of each seed count is the baseline of the ratios")
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
     p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
@@ -204,8 +208,22 @@ def _main_train(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"device {_device_name()}, jax {jax.__version__}")
-    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree, args.profile, args.hlo,
-                       devices)
+    variants = [("base", [])]
+    for v in args.variant:
+        name, _, sets = v.partition(":")
+        variants.append((name, [kv for kv in sets.split(";") if kv]))
+    rows = []
+    for name, sets in variants:
+        for row in bench_train(args.map, args.method, counts, args.steps, [*args.set, *sets], args.tree,
+                               args.profile, args.hlo, devices):
+            rows.append(dict(variant=name, overrides=sets, **row))
+    if len(variants) > 1:
+        for seeds in counts:
+            base = next(r for r in rows if r["seeds"] == seeds)
+            for r in (r for r in rows if r["seeds"] == seeds):
+                r["time_vs_base"] = r["ms_per_step"] / base["ms_per_step"]
+                print(f"  seeds {seeds:>4} {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step "
+                      f"({r['time_vs_base']:.2f}x base) {';'.join(r['overrides'])}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -46,8 +46,37 @@ def test_sweep_writes_runs_table_and_plots(finished_sweep):
     table = (out / "results.md").read_text()
     assert "| tiny_room | ldsc |" in table and "| tiny_room | dsc |" in table
     csv_rows = (out / "results.csv").read_text().splitlines()
-    assert csv_rows[0].startswith("map,method,seeds,success_mean") and len(csv_rows) == 3
+    assert csv_rows[0].startswith("map,method,seeds,eval_episodes,success_mean,success_std,success_ci95")
+    assert "train_success_last_mean" in csv_rows[0] and len(csv_rows) == 3
     assert (out / "reward_curves.png").stat().st_size > 5000
+
+
+def test_runs_of_another_format_are_refused_with_exit_2(finished_sweep, tmp_path, capsys):
+    import shutil
+    from experiments import inspect as inspect_mod
+    from ldsc_jax.checkpoint import RUN_FORMAT
+    _, out = finished_sweep
+    old = tmp_path / "old"
+    shutil.copytree(out / "tiny_room" / "ldsc", old)
+    saved = json.loads((old / "config.json").read_text())
+    assert saved["format"] == RUN_FORMAT
+    del saved["format"]                               # what runs before format 2 wrote
+    (old / "config.json").write_text(json.dumps(saved))
+    assert train_mod.main(["--out", str(old), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "format 1" in err and f"reads run format {RUN_FORMAT}" in err and "Traceback" not in err
+    # The checkpoint's own meta is checked too (inspect and --init-from read only that).
+    for meta in (old / "checkpoints").glob("*/meta/metadata"):
+        meta.write_text(json.dumps({**json.loads(meta.read_text()), "format": 99}))
+    assert inspect_mod.main([str(old)]) == 2
+    assert "format 99" in capsys.readouterr().err
+    sweep_dir = tmp_path / "sweep"
+    shutil.copytree(out, sweep_dir)
+    s = json.loads((sweep_dir / "sweep.json").read_text())
+    s.pop("format")
+    (sweep_dir / "sweep.json").write_text(json.dumps(s))
+    assert sweep_mod.main(["--out", str(sweep_dir), "--resume", "--no-progress"]) == 2
+    assert "format 1" in capsys.readouterr().err
 
 
 def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_sweep, capsys):

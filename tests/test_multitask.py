@@ -24,7 +24,8 @@ CHUNKS, CHUNK = 20, 500
 
 
 def two_task_config(**kw) -> LDSCConfig:
-    base = dict(map=ROOM, tree=TREE, replay_capacity=20_000, smdp_capacity=2_000, ddpg=DDPGConfig(hidden=(64, 64)))
+    base = dict(map=ROOM, tree=TREE, replay_capacity=20_000, smdp_capacity=2_000, ddpg=DDPGConfig(hidden=(64, 64)),
+                schedule_steps=CHUNKS * CHUNK)
     base.update(kw)
     return LDSCConfig(**base)
 
@@ -58,12 +59,13 @@ def test_both_tasks_are_trained_and_learned(two_task_run):
     seed, task, success = (np.concatenate([getattr(l, f) for l in logs]) for f in ("seed", "task", "success"))
     for t in range(2):
         assert (task == t).sum() > 40                         # uniform schedule: both tasks get episodes
-        late = max(success[(seed == s) & (task == t)][-15:].mean() for s in range(2))
-        early = max(success[(seed == s) & (task == t)][:10].mean() for s in range(2))
-        assert late >= 0.6 and late > early, (t, early, late)
+        for s in range(2):                                    # every seed learns every task
+            late = success[(seed == s) & (task == t)][-15:].mean()
+            early = success[(seed == s) & (task == t)][:10].mean()
+            assert late >= 0.6 and late > early, (t, s, early, late)
     # Task 1 counts only when the key came first; task 0 allows the key as a detour.
     ema = np.asarray(state.task_success_ema)
-    assert ema.shape == (2, 2) and (ema.max(0) > 0.5).all()
+    assert ema.shape == (2, 2) and (ema > 0.5).all()
 
 
 def test_options_created_in_one_task_are_used_by_the_other(two_task_run):

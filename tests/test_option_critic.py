@@ -256,14 +256,16 @@ def test_option_critic_learns_the_tiny_room(tiny_run):
     early = np.array([e["episode_steps"][:20].mean() for e in eps])
     late = np.array([e["episode_steps"][-30:].mean() for e in eps])
     late_success = np.array([e["success"][-30:].mean() for e in eps])
-    # Episodes get much shorter (limit 60, about 4 steps when solved); over base keys 0..3
-    # the ratio was 0.25, 0.19, 0.22, 0.12 and the best seed's late length 3 to 10.
-    assert late.mean() < 0.5 * early.mean(), (early, late)
-    best = int(np.argmin(late))
-    assert late[best] < 15 and late_success[best] >= 0.9, (late, late_success)
+    # Episodes get much shorter (limit 60, about 4 steps when solved) on every seed.
+    assert (late < 0.5 * early).all(), (early, late)
+    assert (late < 20).all() and (late_success >= 0.8).all(), (late, late_success)
 
-    # The greedy policy of the best seed (learn=False, explore=False) reaches the goal.
-    seed_state = jax.tree.map(lambda x: x[best], state)
+    # The greedy policy (learn=False, explore=False) of every seed reaches the goal.
+    for seed in range(2):
+        greedy_reaches_the_goal(agent, jax.tree.map(lambda x: x[seed], state))
+
+
+def greedy_reaches_the_goal(agent, seed_state):
 
     def evaluate(s, key):
         s = agent.begin_episode(s, key)
