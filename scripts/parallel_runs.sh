@@ -12,7 +12,9 @@
 set -uo pipefail
 jobs=$1; out=$2; per=${3:-2}
 mkdir -p "$out"
-workers=$(( $(nproc) / per )); [ "$workers" -ge 1 ] || workers=1
+# The cores this script may use (its own affinity), CORES_PER_RUN to a worker.
+mapfile -t cpus < <(python3 -c "import os; print(*sorted(os.sched_getaffinity(0)), sep='\n')")
+workers=$(( ${#cpus[@]} / per )); [ "$workers" -ge 1 ] || workers=1
 mapfile -t lines < <(grep -v -e '^\s*$' -e '^\s*#' "$jobs")
 
 run_one() {   # CORES NAME ARGS...
@@ -27,7 +29,7 @@ run_one() {   # CORES NAME ARGS...
 
 for (( k = 0; k < workers; k++ )); do
   (
-    cores="$(( k * per ))-$(( k * per + per - 1 ))"
+    cores=$(IFS=,; echo "${cpus[*]:$(( k * per )):$per}")
     for (( j = k; j < ${#lines[@]}; j += workers )); do
       # shellcheck disable=SC2086
       run_one "$cores" ${lines[$j]}
