@@ -19,9 +19,11 @@ mapfile -t lines < <(grep -v -e '^\s*$' -e '^\s*#' "$jobs")
 
 run_one() {   # CORES NAME ARGS...
   local cores=$1 name=$2; shift 2
+  local platform=cpu
+  case $name in gpu:*) platform=; name=${name#gpu:} ;; esac   # gpu:NAME runs on the accelerator
   [ -f "$out/$name/summary.json" ] && return 0
   if [ -f "$out/$name/config.json" ]; then set -- --resume; fi
-  JAX_PLATFORMS=cpu taskset -c "$cores" python3 -m experiments.train "$@" --out "$out/$name" --no-progress \
+  JAX_PLATFORMS=$platform taskset -c "$cores" python3 -m experiments.train "$@" --out "$out/$name" --no-progress \
     >> "$out/$name.log" 2>&1 || { echo "$name failed (see $out/$name.log)"; return 0; }
   python3 -c "import json,sys; s=json.load(open(sys.argv[1]+'/summary.json')); print(json.dumps(dict(name=sys.argv[2], **s)))" \
     "$out/$name" "$name" >> "$out/summaries.jsonl"
