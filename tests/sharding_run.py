@@ -43,24 +43,41 @@ SEEDS, CHUNK = 4, 40     # one seed per device on 4 devices
 
 
 RTOL, ATOL = 1e-4, 1e-5   # for float leaves across device counts; see test_sharding.py
+# The contact solver's internals (accelerations, its warm start, constraint forces, efc_* rows) are solved
+# afresh from qpos and qvel every substep; near a wall they amplify last-bit differences
+# (x16 over RTOL/ATOL after 80 steps while qpos and qvel stay within them).
+SOLVER_FIELDS = (".env.data.qacc", ".env.data.qacc_warmstart", ".env.data.qfrc_constraint", ".env.data._impl.efc_")
+SOLVER_RTOL, SOLVER_ATOL = 1e-2, 1e-3
 
 
 def compare(a, b) -> dict:
-    """Which leaves of a and b differ bitwise (float and other), the largest float
-    difference, and whether every float leaf is within RTOL/ATOL."""
+    """Which leaves of a and b differ bitwise (float and other), the largest float difference
+    outside the contact solver's internals (and where), and whether every float leaf is within
+    RTOL/ATOL (SOLVER_RTOL/SOLVER_ATOL for those internals); `not_close`: how far past its
+    tolerance each leaf that is not went."""
     pa = jax.tree_util.tree_flatten_with_path(a)[0]
-    out = dict(leaves=len(pa), differing=[], nonfloat_differing=[], max_abs=0.0, close=True)
+    out = dict(leaves=len(pa), differing=[], nonfloat_differing=[], max_abs=0.0, worst=None,
+               solver_max_abs=0.0, close=True, not_close={})
     for (p, x), y in zip(pa, jax.tree.leaves(b)):
-        x, y = np.asarray(x), np.asarray(y)
+        x, y, name = np.asarray(x), np.asarray(y), jax.tree_util.keystr(p)
         if x.shape != y.shape or x.dtype != y.dtype:
-            out["nonfloat_differing"].append(jax.tree_util.keystr(p) + " (shape/dtype)")
+            out["nonfloat_differing"].append(name + " (shape/dtype)")
         elif not np.array_equal(x, y):
             if not np.issubdtype(x.dtype, np.floating):
-                out["nonfloat_differing"].append(jax.tree_util.keystr(p))
+                out["nonfloat_differing"].append(name)
                 continue
-            out["differing"].append(jax.tree_util.keystr(p))
-            out["max_abs"] = max(out["max_abs"], float(np.max(np.abs(x.astype(np.float64) - y))))
-            out["close"] = out["close"] and bool(np.allclose(x, y, rtol=RTOL, atol=ATOL))
+            out["differing"].append(name)
+            solver = name.startswith(SOLVER_FIELDS)
+            rtol, atol = (SOLVER_RTOL, SOLVER_ATOL) if solver else (RTOL, ATOL)
+            err = np.abs(x.astype(np.float64) - y)
+            if solver:
+                out["solver_max_abs"] = max(out["solver_max_abs"], float(err.max()))
+            elif float(err.max()) > out["max_abs"]:
+                out["max_abs"], out["worst"] = float(err.max()), name
+            excess = float((err / (atol + rtol * np.abs(y.astype(np.float64)))).max())
+            if excess > 1.0:
+                out["close"] = False
+                out["not_close"][name] = excess
     return out
 
 

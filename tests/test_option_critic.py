@@ -76,7 +76,7 @@ def test_config_rejects_impossible_values():
             OptionCriticConfig(**kw)
     c = OptionCriticConfig()
     assert (c.n_options, tuple(c.hidden), c.lr, c.batch_size, c.gamma, c.tau, c.termination_reg, c.entropy,
-            c.replay_capacity) == (4, (256, 256), 3e-4, 64, 0.99, 0.01, 0.01, 0.01, 100_000)
+            c.replay_capacity) == (4, (256, 256), 1e-3, 64, 0.99, 0.01, 0.01, 0.01, 100_000)
 
 
 # ------------------------------------------------------ hand-checked pieces

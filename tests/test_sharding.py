@@ -20,7 +20,9 @@ reduction, which sum in different orders; (c) a batch of one seed drops the size
 The same happens without any sharding when a seed runs alone rather than in a batch
 (see test_agent.test_seed_in_a_batch_equals_the_seed_alone). The differences stay
 at rounding level over these chunks and every finished episode (steps, return, success) is
-the same.
+the same. The contact solver's internals (qacc, its warm start, the constraint forces and efc_* rows) are solved
+afresh from qpos and qvel at every substep and amplify the last bits near a wall, so they
+get a looser tolerance (SOLVER_RTOL/ATOL in sharding_run.py) than the state they act on.
 """
 
 import json

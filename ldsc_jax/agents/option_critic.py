@@ -52,7 +52,7 @@ class OptionCriticConfig:
     n_options: int = 4
     hidden: Sequence[int] = (256, 256)         # shared torso of Q, beta and the policies
     critic_hidden: Sequence[int] = (256, 256)  # intra-option critic Q_U
-    lr: float = 3e-4             # Adam, both networks; below DSC_NOTES' 1e-3..5e-4 (the SAC/TD3 default)
+    lr: float = 1e-3             # Adam, both networks (DSC_NOTES: 1e-3 to 5e-4; 3e-4 learned the open room on 3 of 8 seeds, 1e-3 on 8)
     batch_size: int = 64
     gamma: float = 0.99
     tau: float = 0.01            # Q_U' <- tau * Q_U + (1 - tau) * Q_U'
