@@ -49,13 +49,13 @@ class SweepConfig:
 
     maps: tuple[str, ...] = ("key_room",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
-    seeds: int = 3
+    seeds: int = 5
     episodes: int = 120
     episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
     max_steps: int = 2_000_000
     chunk_steps: int = 500
     eval_every: int = 10
-    eval_episodes: int = 3
+    eval_episodes: int = 10
     checkpoint_every: int = 5
     base_seed: int = 0
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
@@ -68,7 +68,7 @@ PRESETS = {
     "paper": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
                          methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
                          episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
-                         eval_episodes=5, checkpoint_every=10, overrides=()),
+                         checkpoint_every=10, overrides=()),
 }
 
 

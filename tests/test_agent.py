@@ -107,9 +107,18 @@ def train_logs(config, seeds=2, chunks=12, chunk_steps=500, key=0):
     return trainer, state, {f: cat(f) for f in ("seed", "success", "episode_steps")}
 
 
+def open_room_config(**kw) -> LDSCConfig:
+    """small_config for the learning tests: the critic without DSC's L2 (weight decay 1e-2, the
+    default). Over 16 seeds (docs/RESULTS.md) this room's short budget is then learned by LDSC
+    (10,000 steps, greedy success >= 90%) on 15 seeds and by flat DDPG (6,000 steps) on 16,
+    against 12 and 12 with the L2."""
+    config = small_config(**kw)
+    return dataclasses.replace(config, ddpg=dataclasses.replace(config.ddpg, critic_weight_decay=0.0))
+
+
 @pytest.fixture(scope="module")
 def ldsc_tiny_run():
-    return train_logs(small_config(schedule_steps=6000))
+    return train_logs(open_room_config(schedule_steps=10_000), chunks=20)
 
 
 def test_ldsc_learns_the_tiny_room_on_every_seed(ldsc_tiny_run):
@@ -123,7 +132,7 @@ def test_ldsc_learns_the_tiny_room_on_every_seed(ldsc_tiny_run):
 
 
 def test_flat_ddpg_reaches_the_nearby_goal_on_every_seed():
-    trainer, state, ep = train_logs(small_config(method="ddpg", tree=None, schedule_steps=5000), chunks=10)
+    trainer, state, ep = train_logs(open_room_config(method="ddpg", tree=None, schedule_steps=6000), chunks=12)
     # Random exploration already finds the goal 3 units away in about a third of the first
     # episodes; every seed must clearly improve on that, in success and in speed.
     for s in range(2):
