@@ -1,10 +1,12 @@
-"""Sweeps: every (map, method) of a grid, all seeds vmapped in one process, one run after another.
+"""Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
+the runs go side by side in --jobs worker processes (default: one per core, at most one per run).
 
     python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on key_room
     python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
     python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
     python -m experiments.sweep --preset paper --devices 4          # 2 of the 8 seeds on each of 4 GPUs
+    python -m experiments.sweep --jobs 1                            # one run after another
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
@@ -16,9 +18,12 @@ seeds, one panel per map, one line per method).
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import csv
 import dataclasses
 import json
+import multiprocessing
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -47,16 +52,17 @@ PAPER = {  # Table I of the paper: success rate %, time
 class SweepConfig:
     """The grid and the per-run settings; every field is a command-line option."""
 
+    # Defaults: the quick CPU sweep (about 5 minutes on 2 cores, the two runs side by side).
     maps: tuple[str, ...] = ("key_room",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
-    seeds: int = 5
-    episodes: int = 120
+    seeds: int = 5                       # per run, vmapped
+    episodes: int = 150                  # per seed; a run ends when its slowest seed has them
     episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
-    max_steps: int = 2_000_000
-    chunk_steps: int = 500
-    eval_every: int = 10
-    eval_episodes: int = 10
-    checkpoint_every: int = 5
+    max_steps: int = 2_000_000           # env steps per seed at most
+    chunk_steps: int = 500               # env steps per compiled chunk
+    eval_every: int = 10                 # chunks between greedy evaluations (and one at the end)
+    eval_episodes: int = 10              # greedy episodes per seed and task per evaluation
+    checkpoint_every: int = 10           # chunks between checkpoints (and one at the end)
     base_seed: int = 0
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
     init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
@@ -123,27 +129,52 @@ def validate(sweep: SweepConfig) -> None:
             check_init_from(make_train(config, sweep.seeds), Path(init_from))
 
 
+def default_jobs(runs: int) -> int:
+    """Worker processes for `runs` runs: one per CPU core (at most one per run) when JAX runs on
+    the CPU, where one process keeps about 1.5 cores busy; 1 on an accelerator, which one
+    process keeps busy and whose memory it preallocates."""
+    import jax
+    if jax.default_backend() != "cpu" or jax.process_count() > 1:
+        return 1
+    return max(1, min(runs, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
+def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, devices: int | None) -> dict[str, Any]:
+    """One run in a worker process (module level, so that a spawned process can import it)."""
+    return run(config, spec, run_dir, resume=resume, progress=False, desc=desc, devices=devices)
+
+
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
-              devices: int | None = None) -> list[dict[str, Any]]:
+              devices: int | None = None, jobs: int | None = None) -> list[dict[str, Any]]:
     """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
-    `devices`: how many devices share each run's seeds (None: all)."""
+    `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
+    once, each in its own process (None: `default_jobs`); a run's results do not depend on it."""
     import jax
     out.mkdir(parents=True, exist_ok=True)
     if not resume and jax.process_index() == 0:
         (out / "sweep.json").write_text(json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
-    summaries = []
-    for map_name, method, label, init_from in grid(sweep):
+    summaries: dict[int, dict[str, Any]] = {}
+    pending = []
+    for i, (map_name, method, label, init_from) in enumerate(grid(sweep)):
         run_dir = out / Path(map_name).stem / label
         if (run_dir / "summary.json").exists():
-            summaries.append(json.loads((run_dir / "summary.json").read_text()))
+            summaries[i] = json.loads((run_dir / "summary.json").read_text())
             continue
-        config = run_config(sweep, map_name, method)
-        summaries.append(run(config, run_spec(sweep, map_name, init_from), run_dir,
-                             resume=(run_dir / "config.json").exists(), progress=progress,
-                             desc=f"{Path(map_name).stem}/{label}", devices=devices))
+        pending.append((i, (run_config(sweep, map_name, method), run_spec(sweep, map_name, init_from), run_dir,
+                            (run_dir / "config.json").exists(), f"{Path(map_name).stem}/{label}", devices)))
+    jobs = min(jobs or default_jobs(len(pending)), max(len(pending), 1))
+    if jobs <= 1:
+        for i, (config, spec, run_dir, resuming, desc, devs) in pending:
+            summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
+    else:
+        # Spawned, not forked: JAX's runtime threads do not survive a fork.
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_cell, *cell): i for i, cell in pending}
+            for future in concurrent.futures.as_completed(futures):
+                summaries[futures[future]] = future.result()
     if jax.process_index() == 0:
         write_results(out, sweep)
-    return summaries
+    return [summaries[i] for i in sorted(summaries)]
 
 
 def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
@@ -295,13 +326,13 @@ def _csv(text: str) -> tuple[str, ...]:
     return tuple(t for t in (s.strip() for s in text.split(",")) if t)
 
 
-def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, bool, int | None]:
+def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, bool, int | None, int | None]:
     """(settings, out, resume, progress, devices); devices (None: all) is not saved with the
     sweep, so a sweep resumes on any device count."""
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="starting settings: quick (CPU, ~10 min) or paper (Table I grid, GPU); default quick")
+                   help="starting settings: quick (CPU, about 5 min on 2 cores) or paper (Table I grid, GPU); default quick")
     p.add_argument("--config", metavar="FILE", help="JSON file with SweepConfig fields (applied after the preset)")
     p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")
     p.add_argument("--methods", type=_csv, help=f"comma-separated methods from {', '.join(METHODS)}")
@@ -321,8 +352,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="runs trained at once, one process each (default: one per CPU core on the CPU, "
+                        "1 on a GPU); progress is then one line per run every 10 chunks")
     add_device_args(p)
     args = p.parse_args(argv)
+    if args.jobs is not None and args.jobs < 1:
+        raise BadInput(f"--jobs must be a positive integer, got {args.jobs}")
     devices = device_args(args)
     out = Path(args.out or f"runs/sweep-{args.preset}")
     if args.resume:
@@ -336,7 +372,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             raise BadInput(str(err)) from None
         except (json.JSONDecodeError, TypeError, KeyError) as err:
             raise BadInput(f"{out / 'sweep.json'}: cannot read the sweep's settings ({err})") from None
-        return sweep, out, True, not args.no_progress, devices
+        return sweep, out, True, not args.no_progress, devices, args.jobs
     if out.exists() and any(out.iterdir()):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
     sweep = PRESETS[args.preset]
@@ -354,7 +390,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
              if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.set is not None:
         given["overrides"] = tuple(args.set)
-    return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices
+    return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices, args.jobs
 
 
 def _from_dict(data: dict[str, Any]) -> SweepConfig:
@@ -367,7 +403,7 @@ def _from_dict(data: dict[str, Any]) -> SweepConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        sweep, out, resume, progress, devices = parse_args(argv)
+        sweep, out, resume, progress, devices, jobs = parse_args(argv)
         validate(sweep)
     except BadInput as err:
         print(f"error: {err}", file=sys.stderr)
@@ -376,7 +412,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        sweep_run(sweep, out, resume=resume, progress=progress, devices=devices)
+        sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs)
     except BadInput as err:      # a run folder of another format, say
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -201,7 +201,7 @@ def run(config, spec: RunSpec, out: Path, resume: bool = False, progress: bool =
         episodes, env_steps = to_host((state.episodes, state.env_steps))
         if bar is None and (chunk % 10 == 0 or chunk == 1):
             recent = [r["success"] for r in rows]
-            print(f"chunk {chunk} steps/seed {int(env_steps[0])} episodes(min) "
+            print(f"{desc + ': ' if desc else ''}chunk {chunk} steps/seed {int(env_steps[0])} episodes(min) "
                   f"{int(episodes.min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
                   f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}", flush=True)
         if bar is not None:

@@ -110,8 +110,8 @@ def train_logs(config, seeds=2, chunks=12, chunk_steps=500, key=0):
 def open_room_config(**kw) -> LDSCConfig:
     """small_config for the learning tests: the critic without DSC's L2 (weight decay 1e-2, the
     default). Over 16 seeds (docs/RESULTS.md) this room's short budget is then learned by LDSC
-    (10,000 steps, greedy success >= 90%) on 15 seeds and by flat DDPG (6,000 steps) on 16,
-    against 12 and 12 with the L2."""
+    (10,000 steps) on 15 seeds and by flat DDPG (6,000 steps) on 15 (greedy success >= 90%;
+    all 16 clearly improve), against 12 and 12 with the L2."""
     config = small_config(**kw)
     return dataclasses.replace(config, ddpg=dataclasses.replace(config.ddpg, critic_weight_decay=0.0))
 

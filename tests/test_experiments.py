@@ -26,8 +26,18 @@ def finished_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "out"
     sweep = tiny_sweep()
     sweep_mod.validate(sweep)
-    sweep_mod.sweep_run(sweep, out, progress=False)
+    sweep_mod.sweep_run(sweep, out, progress=False, jobs=2)     # the two runs in two worker processes
     return sweep, out
+
+
+def test_a_run_of_a_parallel_sweep_equals_the_run_in_this_process(finished_sweep, tmp_path):
+    sweep, out = finished_sweep
+    config = sweep_mod.run_config(sweep, sweep.maps[0], "dsc")
+    alone = train_mod.run(config, sweep_mod.run_spec(sweep, sweep.maps[0]), tmp_path / "dsc", progress=False)
+    worker = json.loads((out / "tiny_room" / "dsc" / "summary.json").read_text())
+    assert alone["final_eval"] == worker["final_eval"] and alone["episodes_per_seed"] == worker["episodes_per_seed"]
+    rows = lambda path: [json.loads(line) for line in path.read_text().splitlines()]
+    assert rows(tmp_path / "dsc" / "episodes.jsonl") == rows(out / "tiny_room" / "dsc" / "episodes.jsonl")
 
 
 def test_sweep_writes_runs_table_and_plots(finished_sweep):
@@ -141,7 +151,7 @@ def test_bad_tree_and_layout_files_exit_2(tmp_path, capsys):
 def test_config_file_and_overrides_resolve(tmp_path):
     cfg = tmp_path / "sweep.json"
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
-    sweep, out, resume, _, devices = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
+    sweep, out, resume, _, devices, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
     assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
     paper = sweep_mod.PRESETS["paper"]
     assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4

@@ -1,0 +1,69 @@
+"""A/B runs on the open test room (tests/data/tiny_room.toml) with the learning tests' settings,
+many seeds vmapped in one process: what docs/RESULTS.md's open-room tables come from.
+
+    python scripts/open_room_ab.py ldsc|ddpg SEEDS CHUNKS "{'name': {'schedule_steps': 6000, 'ddpg.critic_weight_decay': 0.0}}"
+    python scripts/open_room_ab.py option_critic SEEDS CHUNKS "{'lr1e-3': {'lr': 1e-3}}"
+
+ldsc/ddpg: `tests/test_agent.py`'s small_config (keys `ddpg.*` go to the DDPG config) trained
+CHUNKS x 500 steps; prints the last-20-episode training success and 10 greedy episodes per seed.
+option_critic: `tests/test_option_critic.py`'s agent and chunks (80 steps) with the given
+OptionCriticConfig fields; prints which seeds pass that test's criterion.
+"""
+
+import ast
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+
+def ldsc_or_ddpg(method, seeds, chunks, variants):
+    from test_agent import small_config, train_logs
+    for name, kw in variants.items():
+        t0 = time.time()
+        ddpg_kw = {k[5:]: v for k, v in kw.items() if k.startswith("ddpg.")}
+        top = {k: v for k, v in kw.items() if not k.startswith("ddpg.")}
+        top.setdefault("schedule_steps", 500 * chunks)
+        cfg = small_config(method=method, **({} if method == "ldsc" else {"tree": None}), **top)
+        cfg = dataclasses.replace(cfg, ddpg=dataclasses.replace(cfg.ddpg, **ddpg_kw))
+        trainer, state, ep = train_logs(cfg, seeds=seeds, chunks=chunks)
+        late = np.array([ep["success"][ep["seed"] == s][-20:].mean() for s in range(seeds)])
+        greedy = trainer.evaluate_many(state, jax.random.PRNGKey(5), 10)["success"][:, 0].mean(-1)
+        print(f"{name:12s} late {late.mean():.2f} {late.round(1).tolist()} greedy {greedy.mean():.2f} "
+              f"{greedy.round(1).tolist()} {time.time() - t0:.0f}s", flush=True)
+
+
+def option_critic(seeds, chunks, variants):
+    import envs_mjx
+    import test_option_critic as t
+    env = envs_mjx.make(str(t.TINY))
+    for name, kw in variants.items():
+        t0 = time.time()
+        agent = t.small_agent(env, **kw)
+        chunk, init = t.make_chunk(agent), jax.jit(agent.init, compiler_options=t.QUICK)
+        state = t.init_seeds(init, list(range(seeds)))
+        infos = []
+        for _ in range(chunks):
+            state, info = chunk(state)
+            infos.append(jax.device_get(info))
+        info = jax.tree.map(lambda *x: np.concatenate(x), *infos)
+        eps = [t.episodes(info, s) for s in range(seeds)]
+        early = np.array([e["episode_steps"][:20].mean() for e in eps])
+        late = np.array([e["episode_steps"][-30:].mean() for e in eps])
+        success = np.array([e["success"][-30:].mean() for e in eps])
+        ok = (late < 0.5 * early) & (late < 20) & (success >= 0.8)
+        print(f"{name:10s} pass {ok.sum()}/{seeds} late {late.round(1).tolist()} "
+              f"success {success.round(2).tolist()} {time.time() - t0:.0f}s", flush=True)
+
+
+if __name__ == "__main__":
+    method, seeds, chunks, variants = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), ast.literal_eval(sys.argv[4])
+    if method == "option_critic":
+        option_critic(seeds, chunks, variants)
+    else:
+        ldsc_or_ddpg(method, seeds, chunks, variants)
