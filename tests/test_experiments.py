@@ -117,6 +117,7 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     (["--maps", "nowhere"], "unknown map 'nowhere'"),
     (["--methods", "ldsc,ppo"], "unknown method 'ppo'"),
     (["--seeds", "0"], "--seeds must be a positive integer"),
+    (["--jobs", "0"], "--jobs must be a positive integer"),
     (["--set", "max_options=0"], "max_options must be a positive integer"),
     (["--set", "nonsense=1"], "unknown field 'nonsense'"),
     (["--set", "gestation"], "expected KEY=VALUE"),
