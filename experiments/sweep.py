@@ -177,15 +177,19 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
     return [summaries[i] for i in sorted(summaries)]
 
 
+def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
+    """A finished run's summary and episodes, as `table_rows` takes them."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    episodes = [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines() if line]
+    return dict(map=map_name, method=label, summary=summary, episodes=episodes)
+
+
 def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
     runs = []
     for map_name, _, label, _ in grid(sweep):
         run_dir = out / Path(map_name).stem / label
-        if not (run_dir / "summary.json").exists():
-            continue
-        summary = json.loads((run_dir / "summary.json").read_text())
-        episodes = [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines() if line]
-        runs.append(dict(map=Path(map_name).stem, method=label, summary=summary, episodes=episodes))
+        if (run_dir / "summary.json").exists():
+            runs.append(load_run(run_dir, Path(map_name).stem, label))
     return runs
 
 

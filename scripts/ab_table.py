@@ -14,33 +14,27 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from ldsc_jax.stats import summarize
+from experiments.sweep import load_run, table_rows
 
 
 def run_row(run: Path, label: str) -> dict:
-    summary = json.loads((run / "summary.json").read_text())
+    """The sweep table's row of one run (`experiments.sweep.table_rows`), with its seeds and
+    per-seed greedy success."""
     config = json.loads((run / "config.json").read_text())
-    greedy = np.asarray(summary["final_eval"]["success_rate"], float)
-    episodes = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines() if line.strip()]
-    late = [np.mean([e["success"] for e in episodes if e["seed"] == s][-50:]) for s in range(summary["seeds"])]
-    return dict(name=label, method=config["config"]["method"], map=config["config"]["map"],
-                seeds=summary["seeds"], base_seed=config["run"]["base_seed"],
-                eval_episodes=summary["final_eval"].get("eval_episodes", config["run"]["eval_episodes"]), greedy=summarize(100 * greedy),
-                greedy_per_seed=greedy.round(2).tolist(), train_last50=summarize(100 * np.asarray(late)),
-                train_wall_s=round(summary["train_wall_s"]))
+    loaded = load_run(run, Path(config["config"]["map"]).stem, label)
+    row = table_rows([loaded])[0]
+    return dict(row, name=label, method_name=config["config"]["method"], base_seed=config["run"]["base_seed"],
+                greedy_per_seed=[round(x, 2) for x in loaded["summary"]["final_eval"]["success_rate"]])
 
 
 def markdown(rows: list[dict]) -> str:
     lines = ["| run | method | seeds | greedy success % (mean ± std) | 95% interval | per seed | "
              "last-50 training success % | wall (s) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        g, t = r["greedy"], r["train_last50"]
         seeds = f"{r['base_seed']}-{r['base_seed'] + r['seeds'] - 1}"
-        lines.append(f"| {r['name']} | {r['method']} | {seeds} | {g['mean']:.1f} ± {g['std']:.1f} | "
-                     f"± {g['ci95']:.1f} | {r['greedy_per_seed']} | {t['mean']:.1f} ± {t['std']:.1f} | "
-                     f"{r['train_wall_s']} |")
+        lines.append(f"| {r['name']} | {r['method_name']} | {seeds} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
+                     f"± {r['success_ci95']:.1f} | {r['greedy_per_seed']} | {r['train_success_last_mean']:.1f} ± "
+                     f"{r['train_success_last_std']:.1f} | {round(r['wall_s'])} |")
     return "\n".join(lines)
 
 
