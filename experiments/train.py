@@ -33,6 +33,11 @@ def config_to_dict(config) -> dict[str, Any]:
     return dataclasses.asdict(config)
 
 
+# Fields added after run format 2 began, with the values that reproduce the runs written before
+# them (a saved config lacking a field resumes as it was trained).
+LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
+
+
 def config_from_dict(data: dict[str, Any]):
     from ldsc_jax.agents.config import LDSCConfig
     from ldsc_jax.classifiers import ClassifierConfig
@@ -42,7 +47,7 @@ def config_from_dict(data: dict[str, Any]):
     from ldsc_jax.agents.option_critic import OptionCriticConfig
     nested = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig,
               "option_critic": OptionCriticConfig}
-    kwargs = {}
+    kwargs = dict(LEGACY_VALUES)
     for key, value in data.items():
         if key in nested:
             value = nested[key](**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})

@@ -192,6 +192,20 @@ def test_global_option_rows_in_the_option_replay(tiny_agent):
     assert glob.any() and ok[glob].all()
 
 
+def test_the_global_noise_decays_while_another_option_of_its_subgoal_runs(tiny_agent):
+    agent, state = tiny_agent
+    ctl = state.control.replace(subgoal=jnp.int32(0), option=jnp.int32(1), opt_steps=jnp.int32(0))
+    state = state.replace(control=ctl, learners=state.learners.replace(epsilon=jnp.full_like(state.learners.epsilon, 0.5)))
+    cfg = agent.ddpg_config
+    for every_step, global_drop in ((True, cfg.eps_decay), (False, 0.0)):
+        a = LDSC(dataclasses.replace(agent.config, global_noise_every_step=every_step), agent.env, agent.tree)
+        eps = np.asarray(jax.jit(a.step)(state)[0].learners.epsilon)
+        assert int(jax.jit(a.step)(state)[1].option) == 1
+        np.testing.assert_allclose(eps[0, 1], 0.5 - cfg.eps_decay_option, rtol=1e-6)   # the running option
+        np.testing.assert_allclose(eps[0, 0], 0.5 - global_drop, rtol=1e-6)            # DSC: global_solver.update_epsilon()
+        np.testing.assert_array_equal(eps[0, 2:], 0.5)
+
+
 def trained_goal_option(agent, state, g=0, slot=1):
     """`state` whose slot (g, slot) has 21 positive examples around the goal and asks for a fit."""
     goal = agent.env.subgoal_positions[g]
@@ -254,6 +268,21 @@ def test_a_new_option_learns_from_the_replay_rows_in_its_initiation_set(tiny_age
     if count >= agent.ddpg_config.batch_size:
         assert np.asarray(valid).all()
         assert np.asarray(classifiers.predict(clf, batch.obs[:, :2])).all()
+
+
+def test_a_new_option_takes_its_first_steps_on_its_own_data(tiny_agent):
+    agent, state = tiny_agent
+    state = trained_goal_option(agent, state)
+    for n in (0, 7):
+        a = LDSC(dataclasses.replace(agent.config, option_init_updates=n), agent.env, agent.tree)
+        filled = jax.jit(a.fill_option_data)(jax.jit(a.structural_update)(state))
+        count = int(filled.option_data.count[0, 1])
+        assert count >= a.ddpg_config.batch_size                       # a batch to learn from
+        assert int(filled.learners.n_updates[0, 1]) == min(n, count)  # DSC: one step per transition, capped
+        moved = [not np.array_equal(x[0, 1], y[0, 0]) for x, y in
+                 zip(jax.tree.leaves(filled.learners.critic_params), jax.tree.leaves(state.learners.critic_params))]
+        assert any(moved) == (n > 0)                                   # else still the global learner's copy
+        np.testing.assert_array_equal(np.asarray(filled.learners.n_updates[0, 2:]), 0)
 
 
 def replay_numbers(buf):

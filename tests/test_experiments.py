@@ -159,6 +159,10 @@ def test_config_file_and_overrides_resolve(tmp_path):
     config = train_mod.apply_overrides(sweep_mod.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
     assert config.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
     assert train_mod.config_from_dict(train_mod.config_to_dict(config)) == config
+    # A config saved before a field existed resumes with the value it was trained with.
+    saved = train_mod.config_to_dict(config)
+    del saved["global_noise_every_step"]
+    assert config.global_noise_every_step and not train_mod.config_from_dict(saved).global_noise_every_step
 
 
 def test_reward_curve_statistics():

@@ -51,6 +51,10 @@ class LDSCConfig:
     option_updates: str = "executing"  # DDPG steps per env step: "executing" (the running option and its subgoal's
                                      # global one, DSC-ICLR) or "all" (every trained option whose initiation set holds s)
     option_memory: int | None = None   # transitions remembered per option learner (None: replay_capacity)
+    option_init_updates: int = 1000  # a new option's DDPG steps on its initiation set's data before it first runs
+                                     # (DSC: one per such transition; capped here; 0: none)
+    global_noise_every_step: bool = True  # the subgoal's global noise scale decays on every step of any of its
+                                     # options (DSC's execute_option_in_mdp); False: only while it acts
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
     curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this
@@ -91,6 +95,10 @@ class LDSCConfig:
         if self.option_updates not in OPTION_UPDATES:
             raise ValueError(f"LDSCConfig.option_updates must be one of {', '.join(OPTION_UPDATES)}, "
                              f"got {self.option_updates!r}")
+        if not isinstance(self.option_init_updates, int) or isinstance(self.option_init_updates, bool) \
+                or self.option_init_updates < 0:
+            raise ValueError(f"LDSCConfig.option_init_updates must be a non-negative integer, "
+                             f"got {self.option_init_updates!r}")
         for name in ("schedule_steps", "option_memory"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):

@@ -296,8 +296,13 @@ class LDSC:
         learner = jax.tree.map(lambda x: x[g, o], state.learners)
         decay = jnp.where(o == 0, self.ddpg_config.eps_decay, self.ddpg_config.eps_decay_option)
         action, acted = ddpg.act(learner, self.ddpg_config, obs, k_act, explore, decay)
+        epsilon = state.learners.epsilon.at[g, o].set(acted.epsilon)
+        if c.global_noise_every_step and explore:
+            # DSC decays the global solver's epsilon on every step another option of it runs.
+            global_eps = jnp.maximum(epsilon[g, 0] - self.ddpg_config.eps_decay, self.ddpg_config.eps_min)
+            epsilon = epsilon.at[g, 0].set(jnp.where(o == 0, epsilon[g, 0], global_eps))
         learners = state.learners.replace(ou_noise=state.learners.ou_noise.at[g, o].set(acted.ou_noise),
-                                          epsilon=state.learners.epsilon.at[g, o].set(acted.epsilon))
+                                          epsilon=epsilon)
 
         env_next = env.step(state.env, action)
         next_obs, next_xy, next_flags = env_next.obs, env_next.obs[:2], env_next.achieved
@@ -453,21 +458,26 @@ class LDSC:
         gs, os_, weights = self._update_slots(g, o, init)
 
         def one(g, o, weight, key):
-            batch, valid = self._learner_batch(data, buf, g, o, key)
-            ends = lambda obs: opt.termination_of(table, g, o, self.env.xy(obs), self.env.flags(obs)[:, g])
-            done = ends(batch.next_obs)
-            tr = Transition(obs=batch.obs, action=batch.action, reward=jnp.where(done, 0.0, -1.0),
-                            discount=jnp.where(done, 0.0, self.config.gamma), next_obs=batch.next_obs)
-            # Transitions that start where the option has already terminated say nothing about
-            # reaching its goal (DSC skips them: "don't make updates while walking around the
-            # termination set"); after a subgoal is achieved, its flag stays set in every state.
-            valid = valid * ~ends(batch.obs)
+            tr, valid = self._relabelled_batch(data, table, buf, g, o, key)
             learner = jax.tree.map(lambda x: x[g, o], learners)
             return ddpg.update(learner, cfg, tr, valid * weight)[0]
 
         updated = jax.vmap(one)(gs, os_, weights, jax.random.split(key, gs.shape[0]))
         rows = jnp.where(weights > 0, gs, self.S)          # out of bounds: dropped, so slots never collide
         return jax.tree.map(lambda x, y: x.at[rows, os_].set(y, mode="drop"), learners, updated)
+
+    def _relabelled_batch(self, data: opt.OptionData, table: opt.OptionTable, buf, g, o, key):
+        """(Transition [B], weight [B]): a batch of learner (g, o)'s data with its own reward,
+        -1 per step and 0 (terminal) on entering its termination set."""
+        batch, valid = self._learner_batch(data, buf, g, o, key)
+        ends = lambda obs: opt.termination_of(table, g, o, self.env.xy(obs), self.env.flags(obs)[:, g])
+        done = ends(batch.next_obs)
+        tr = Transition(obs=batch.obs, action=batch.action, reward=jnp.where(done, 0.0, -1.0),
+                        discount=jnp.where(done, 0.0, self.config.gamma), next_obs=batch.next_obs)
+        # Transitions that start where the option has already terminated say nothing about
+        # reaching its goal (DSC skips them: "don't make updates while walking around the
+        # termination set"); after a subgoal is achieved, its flag stays set in every state.
+        return tr, valid * ~ends(batch.obs)
 
     def _learner_batch(self, data: opt.OptionData, buf, g, o, key):
         """(EnvTransition [B], weight [B]) for learner (g, o): uniform over the replay for a global
@@ -614,7 +624,8 @@ class LDSC:
     def fill_option_data(self, state: LDSCState) -> LDSCState:
         """Gather the data of one newly trained option (the first pending one): the replay rows
         that start inside its initiation set, oldest first, the most recent `option_memory`
-        kept (DSC relabels the global option's buffer into a new option's own)."""
+        kept (DSC relabels the global option's buffer into a new option's own); then its
+        learner's first steps on them (`_initial_updates`)."""
         table, buf, data = state.options, state.replay, state.option_data
         S, O, M, cap = self.S, self.O, self.memory, buf.capacity
         pending = table.needs_fill.reshape(-1)
@@ -633,5 +644,25 @@ class LDSC:
         data = data.replace(index=data.index.at[g, o].set(jnp.where(any_pending, ring, data.index[g, o])),
                             count=data.count.at[g, o].set(jnp.where(any_pending, jnp.minimum(total, M),
                                                                     data.count[g, o]).astype(jnp.int32)))
+        learners = self._initial_updates(state.learners, data, table, buf, g, o, any_pending,
+                                         jax.random.fold_in(state.key, 11 + flat))
         table = table.replace(needs_fill=table.needs_fill.at[g, o].set(False))
-        return state.replace(option_data=data, options=table)
+        return state.replace(option_data=data, options=table, learners=learners)
+
+    def _initial_updates(self, learners, data: opt.OptionData, table: opt.OptionTable, buf, g, o, active, key):
+        """The new option (g, o) learns from the data just gathered before it first runs: one DDPG
+        step per transition of its initiation set, at most `option_init_updates` (DSC's
+        `initialize_with_global_ddpg` steps its solver once per such transition of the global buffer)."""
+        n = self.config.option_init_updates
+        if n == 0:
+            return learners
+        steps = jnp.where(active, jnp.minimum(data.count[g, o], n), 0)
+
+        def body(learner, inputs):
+            i, k = inputs
+            tr, valid = self._relabelled_batch(data, table, buf, g, o, k)
+            return ddpg.update(learner, self.ddpg_config, tr, valid * (i < steps))[0], None
+
+        learner = jax.tree.map(lambda x: x[g, o], learners)
+        learner, _ = jax.lax.scan(body, learner, (jnp.arange(n), jax.random.split(key, n)))
+        return jax.tree.map(lambda x, y: x.at[g, o].set(y), learners, learner)
