@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+from envs_mjx.quiet_mjx import mjx
 
 from envs_mjx.layout import COLORS, MapSpec
 

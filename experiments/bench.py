@@ -4,6 +4,10 @@
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
 
+`train` reports ms per training step (the compiled chunk alone), the bare environment's share
+of it, and the structural work of one new option per seed (`new option`: its data and first
+DDPG steps, done between chunks).
+
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
 side in one process. Reports env steps/s (one env step = `frame_skip` physics substeps),
@@ -22,7 +26,7 @@ from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from envs_mjx.quiet_mjx import mjx
 
 
 def _device_name() -> str:
@@ -120,27 +124,39 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
             os.makedirs(hlo_dir, exist_ok=True)
             with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
                 f.write(trainer._chunk.lower(state).compile().as_text())
+        # The compiled chunk alone: train_chunk also does the structural work some seed asked for
+        # (classifier fits, new options), timed separately below.
         t0 = time.perf_counter()
-        state, _ = trainer.train_chunk(state)
+        state, _ = trainer._chunk(state)
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0
+        state = trainer.structural(state)
         if profile_dir:
             with jax.profiler.trace(os.path.join(profile_dir, f"{method}_{seeds}")):
                 state, _ = trainer.train_chunk(state)
                 jax.block_until_ready(state.env_steps)
+        new_option_ms = None
+        if trainer._fill is not None and trainer.agent.O > 1:
+            # The structural work of one new option per seed (its data and first DDPG steps).
+            table = state.options
+            pending = state.replace(options=table.replace(needs_fill=table.needs_fill.at[:, 0, 1].set(True)))
+            _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s)), pending, repeats=2)
+            new_option_ms = fill_s * 1e3
         env_fn, _, _ = env_programs(trainer.env, seeds, steps)
         _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
         stats = jax.devices()[0].memory_stats() or {}
         row = dict(map=trainer.env.name, method=method, seeds=seeds, devices=trainer.devices, steps=steps,
                    env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
-                   bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt, device=_device_name())
+                   bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
+                   new_option_ms=new_option_ms, device=_device_name())
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
         print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
               f"{row['env_steps_per_s']:>10,.0f} env steps/s | "
               f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
-              f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}", flush=True)
+              f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
+              + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else ""), flush=True)
         del state
     return rows
 

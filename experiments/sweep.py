@@ -56,11 +56,11 @@ class SweepConfig:
     maps: tuple[str, ...] = ("key_room",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
     seeds: int = 5                       # per run, vmapped
-    episodes: int = 150                  # per seed; a run ends when its slowest seed has them
+    episodes: int = 140                  # per seed; a run ends when its slowest seed has them
     episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
     max_steps: int = 2_000_000           # env steps per seed at most
     chunk_steps: int = 500               # env steps per compiled chunk
-    eval_every: int = 10                 # chunks between greedy evaluations (and one at the end)
+    eval_every: int = 20                 # chunks between greedy evaluations (and one at the end)
     eval_episodes: int = 10              # greedy episodes per seed and task per evaluation
     checkpoint_every: int = 10           # chunks between checkpoints (and one at the end)
     base_seed: int = 0

@@ -28,10 +28,10 @@ def run_row(run: Path, label: str) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| run | method | seeds | greedy success % (mean ± std) | 95% interval | per seed | "
+    lines = ["| run | method | seeds (--seed base) | greedy success % (mean ± std) | 95% interval | per seed | "
              "last-50 training success % | wall (s) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        seeds = f"{r['base_seed']}-{r['base_seed'] + r['seeds'] - 1}"
+        seeds = f"{r['seeds']} ({r['base_seed']})"
         lines.append(f"| {r['name']} | {r['method_name']} | {seeds} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
                      f"± {r['success_ci95']:.1f} | {r['greedy_per_seed']} | {r['train_success_last_mean']:.1f} ± "
                      f"{r['train_success_last_std']:.1f} | {round(r['wall_s'])} |")

@@ -1,6 +1,7 @@
 """The maze environments: MJX against MuJoCo C, contacts, subgoal logic, resets, layout errors."""
 
 import functools
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -282,3 +283,11 @@ def test_user_map_without_touching_package(tmp_path):
     out = waypoint_run(env, [(6, 0), (8, 0)], steps=50)
     assert first_true(out["achieved"][:, 0]) < first_true(out["achieved"][:, 1])
     check_finished(out)
+
+
+def test_importing_the_environments_prints_nothing():
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", "import envs_mjx, experiments.bench"], capture_output=True, text=True,
+                          cwd=Path(__file__).parent.parent)
+    assert done.returncode == 0 and done.stdout == "" and "warp" not in done.stderr, (done.stdout, done.stderr)

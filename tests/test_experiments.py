@@ -218,7 +218,7 @@ def test_train_bench_reports_rates_and_rejects_bad_input(tmp_path, capsys):
     assert bench.main(args) == 0
     row = json.loads((tmp_path / "b.json").read_text())[0]
     assert row["seeds"] == 2 and row["env_steps_per_s"] > 0 and row["bare_env_steps_per_s"] > row["env_steps_per_s"]
-    assert 0 < row["env_time_fraction"] < 1
+    assert 0 < row["env_time_fraction"] < 1 and row["new_option_ms"] > 0
     assert bench.main(["train", "--seeds", "0"]) == 2
     assert bench.main(["train", "--method", "ppo"]) == 2
     assert bench.main(["train", "--map", str(DATA / "tiny_room.toml")]) == 2   # no shipped tree for it
