@@ -104,6 +104,14 @@ def mlp_layer_sizes(params: Any) -> tuple[int, ...]:
     return tuple(mlp[f"Dense_{i}"]["kernel"].shape[-1] for i in range(n_dense))
 
 
+def map_output_layer(params: Any, fn) -> Any:
+    """`params` with the output layer of its single MLP replaced by `fn(layer)` (layer: the
+    final Dense's {"kernel", "bias"})."""
+    (name, mlp), = params["params"].items()
+    last = f"Dense_{len(mlp_layer_sizes(params)) - 1}"
+    return {**params, "params": {name: {**mlp, last: fn(mlp[last])}}}
+
+
 def mlp_norm(params: Any) -> str:
     """The hidden-layer normalisation of the MLP inside an Actor's params ("none", "layer", "batch")."""
     (mlp,) = params["params"].values()

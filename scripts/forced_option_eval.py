@@ -16,16 +16,13 @@ import jax
 import numpy as np
 
 from experiments.inspect import load
+from ldsc_jax.networks import map_output_layer
 
 
 def with_bias(state, agent, subgoal: int, slot: int, value: float):
     """`state` with `value` added to the option DQN's output of (subgoal, slot)."""
-    params = state.option_dqn.params
-    (name, mlp), = params["params"].items()
-    last = f"Dense_{sum(k.startswith('Dense_') for k in mlp) - 1}"
-    bias = mlp[last]["bias"].at[:, subgoal * agent.O + slot].add(value)
-    params = {**params, "params": {name: {**mlp, last: {**mlp[last], "bias": bias}}}}
-    return state.replace(option_dqn=state.option_dqn.replace(params=params))
+    add = lambda layer: {**layer, "bias": layer["bias"].at[..., subgoal * agent.O + slot].add(value)}
+    return state.replace(option_dqn=state.option_dqn.replace(params=map_output_layer(state.option_dqn.params, add)))
 
 
 def main() -> None:

@@ -199,8 +199,9 @@ def test_the_global_noise_decays_while_another_option_of_its_subgoal_runs(tiny_a
     cfg = agent.ddpg_config
     for every_step, global_drop in ((True, cfg.eps_decay), (False, 0.0)):
         a = LDSC(dataclasses.replace(agent.config, global_noise_every_step=every_step), agent.env, agent.tree)
-        eps = np.asarray(jax.jit(a.step)(state)[0].learners.epsilon)
-        assert int(jax.jit(a.step)(state)[1].option) == 1
+        after, info = jax.jit(a.step)(state)
+        eps = np.asarray(after.learners.epsilon)
+        assert int(info.option) == 1
         np.testing.assert_allclose(eps[0, 1], 0.5 - cfg.eps_decay_option, rtol=1e-6)   # the running option
         np.testing.assert_allclose(eps[0, 0], 0.5 - global_drop, rtol=1e-6)            # DSC: global_solver.update_epsilon()
         np.testing.assert_array_equal(eps[0, 2:], 0.5)

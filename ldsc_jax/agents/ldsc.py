@@ -22,6 +22,7 @@ from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.types import SMDPTransition, Transition
+from ldsc_jax.networks import map_output_layer
 from ldsc_jax.tree import MapSubgoals, SubgoalTree, TreeArrays, load_tree, resolve_tree_path
 
 
@@ -299,7 +300,7 @@ class LDSC:
         epsilon = state.learners.epsilon.at[g, o].set(acted.epsilon)
         if c.global_noise_every_step and explore:
             # DSC decays the global solver's epsilon on every step another option of it runs.
-            global_eps = jnp.maximum(epsilon[g, 0] - self.ddpg_config.eps_decay, self.ddpg_config.eps_min)
+            global_eps = ddpg.decayed_epsilon(epsilon[g, 0], self.ddpg_config, self.ddpg_config.eps_decay)
             epsilon = epsilon.at[g, 0].set(jnp.where(o == 0, epsilon[g, 0], global_eps))
         learners = state.learners.replace(ou_noise=state.learners.ou_noise.at[g, o].set(acted.ou_noise),
                                           epsilon=epsilon)
@@ -611,15 +612,10 @@ class LDSC:
                  else jnp.full(newly.shape, self.config.option_init_q)).reshape(-1)
         new = newly.reshape(-1)
 
-        def reset(params):
-            (name, mlp), = params["params"].items()
-            last = f"Dense_{sum(k.startswith('Dense_') for k in mlp) - 1}"
-            layer = mlp[last]
-            layer = {"kernel": jnp.where(new[None, :], 0.0, layer["kernel"]),
-                     "bias": jnp.where(new, value, layer["bias"])}
-            return {**params, "params": {name: {**mlp, last: layer}}}
-
-        return option_dqn.replace(params=reset(option_dqn.params), target_params=reset(option_dqn.target_params))
+        reset = lambda layer: {"kernel": jnp.where(new[None, :], 0.0, layer["kernel"]),
+                               "bias": jnp.where(new, value, layer["bias"])}
+        return option_dqn.replace(params=map_output_layer(option_dqn.params, reset),
+                                  target_params=map_output_layer(option_dqn.target_params, reset))
 
     def fill_option_data(self, state: LDSCState) -> LDSCState:
         """Gather the data of one newly trained option (the first pending one): the replay rows

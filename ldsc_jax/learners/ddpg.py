@@ -130,6 +130,11 @@ def ou_step(noise: jax.Array, key: jax.Array, config: DDPGConfig) -> jax.Array:
     )
 
 
+def decayed_epsilon(epsilon: jax.Array, config: DDPGConfig, decay: float | jax.Array) -> jax.Array:
+    """The noise scale after one exploring act: max(epsilon - decay, eps_min)."""
+    return jnp.maximum(epsilon - decay, config.eps_min)
+
+
 def act(
     state: DDPGState, config: DDPGConfig, obs: jax.Array, key: jax.Array, explore: bool | jax.Array,
     eps_decay: float | jax.Array | None = None,
@@ -145,8 +150,7 @@ def act(
     noise = jnp.where(explore, ou_step(state.ou_noise, key, config), state.ou_noise)
     mu = greedy_action(state.actor_params, obs)
     action = jnp.where(explore, jnp.clip(mu + state.epsilon * noise, -1.0, 1.0), mu)
-    decay = config.eps_decay if eps_decay is None else eps_decay
-    decayed = jnp.maximum(state.epsilon - decay, config.eps_min)
+    decayed = decayed_epsilon(state.epsilon, config, config.eps_decay if eps_decay is None else eps_decay)
     epsilon = jnp.where(explore, decayed, state.epsilon).astype(jnp.float32)
     return action, state.replace(ou_noise=noise, epsilon=epsilon)
 
