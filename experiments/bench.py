@@ -5,7 +5,7 @@
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
-of it, and the structural work of one new option per seed (`new option`: its data and first
+of it, and the structural work of one new option (`new option`: one seed's data and first
 DDPG steps, done between chunks).
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
@@ -26,6 +26,7 @@ from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from envs_mjx.quiet_mjx import mjx
 
 
@@ -103,6 +104,21 @@ def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
     return rows
 
 
+def _new_option_on_seed_0(trainer, state):
+    """`state` where seed 0's first learned slot has just been created with an initiation set
+    fitted to positions spread over its replay, so that its data and first steps are real work."""
+    table, buf = state.options, state.replay
+    C = table.examples_xy.shape[-2]
+    rows = np.linspace(0, max(int(buf.size[0]) - 1, 0), C).astype(int)
+    xy = trainer.env.xy(buf.data.obs[0, rows])
+    t = table.replace(examples_xy=table.examples_xy.at[0, 0, 1].set(xy),
+                      examples_pos=table.examples_pos.at[0, 0, 1].set(True),
+                      examples_valid=table.examples_valid.at[0, 0, 1].set(True),
+                      needs_fit=table.needs_fit.at[0, 0, 1].set(True))
+    state = trainer._structural(state.replace(options=t))
+    return state.replace(options=state.options.replace(needs_fill=state.options.needs_fill.at[0, 0, 1].set(True)))
+
+
 def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: int,
                 overrides: Sequence[str] = (), tree: str | None = None,
                 profile_dir: str | None = None, hlo_dir: str | None = None,
@@ -137,9 +153,8 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                 jax.block_until_ready(state.env_steps)
         new_option_ms = None
         if trainer._fill is not None and trainer.agent.O > 1:
-            # The structural work of one new option per seed (its data and first DDPG steps).
-            table = state.options
-            pending = state.replace(options=table.replace(needs_fill=table.needs_fill.at[:, 0, 1].set(True)))
+            # The structural work of one new option (its data and first DDPG steps), one seed's.
+            pending = _new_option_on_seed_0(trainer, state)
             _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s)), pending, repeats=2)
             new_option_ms = fill_s * 1e3
         env_fn, _, _ = env_programs(trainer.env, seeds, steps)

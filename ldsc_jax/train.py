@@ -71,8 +71,8 @@ class Trainer:
         self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
         self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
         self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
-        fill = getattr(self.agent, "fill_option_data", None)
-        self._fill = per_device(jax.vmap(fill), mesh, seeds, seeds, donate_argnums=0) if fill else None
+        has_fill = hasattr(self.agent, "fill_option_data")
+        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) if has_fill else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
         self._evaluate_many: dict[int, Any] = {}
 
@@ -107,9 +107,21 @@ class Trainer:
         state, info = self._chunk(state)
         return self.structural(state), self._episodes(info, start_steps, start_episodes)
 
+    def _fill_one_seed(self, state: LDSCState) -> LDSCState:
+        """One new option's data and first steps, for the first seed of this device that has one
+        pending; the other seeds are untouched and cost nothing (the work is not vmapped over
+        seeds, so a call costs one seed's work whatever the batch)."""
+        pending = jax.vmap(self.agent.pending_fill)(state)
+        s = jnp.argmax(pending)
+
+        def fill(state):
+            one = self.agent.fill_option_data(jax.tree.map(lambda x: x[s], state))
+            return jax.tree.map(lambda x, y: x.at[s].set(y), state, one)
+        return jax.lax.cond(pending.any(), fill, lambda state: state, state)
+
     def structural(self, state: LDSCState) -> LDSCState:
         """The rare structural work between chunks: classifier fits and new options (when some
-        seed asked for them), then the data of each new option, one per seed per call."""
+        seed asked for them), then the data of each new option, one option per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
             state = self._structural(state)
         while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):

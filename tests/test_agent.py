@@ -3,6 +3,7 @@
 import dataclasses
 from pathlib import Path
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -284,6 +285,20 @@ def test_a_new_option_takes_its_first_steps_on_its_own_data(tiny_agent):
                  zip(jax.tree.leaves(filled.learners.critic_params), jax.tree.leaves(state.learners.critic_params))]
         assert any(moved) == (n > 0)                                   # else still the global learner's copy
         np.testing.assert_array_equal(np.asarray(filled.learners.n_updates[0, 2:]), 0)
+
+
+def test_the_trainer_fills_one_seeds_new_option_and_leaves_the_other_seeds_alone(tiny_agent):
+    agent, state = tiny_agent
+    trainer = make_train(agent.config, 3, chunk_steps=10, devices=1)
+    pending = jax.jit(agent.structural_update)(trained_goal_option(agent, state))   # (0, 1) waits for its data
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b, a]), state, pending)        # only seed 1 has work
+    filled = trainer._fill(jax.tree.map(jnp.copy, batch))
+    assert not bool(trainer.agent.pending_fill(filled))
+    for seed in (0, 2):
+        chex.assert_trees_all_equal(jax.tree.map(lambda x: x[seed], filled), state)
+    alone = jax.jit(agent.fill_option_data)(pending)
+    assert int(alone.learners.n_updates[0, 1]) > 0
+    chex.assert_trees_all_close(jax.tree.map(lambda x: x[1], filled), alone, rtol=1e-6, atol=1e-6)
 
 
 def replay_numbers(buf):

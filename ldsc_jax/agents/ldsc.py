@@ -653,12 +653,12 @@ class LDSC:
         if n == 0:
             return learners
         steps = jnp.where(active, jnp.minimum(data.count[g, o], n), 0)
+        keys = jax.random.split(key, n)
 
-        def body(learner, inputs):
-            i, k = inputs
-            tr, valid = self._relabelled_batch(data, table, buf, g, o, k)
-            return ddpg.update(learner, self.ddpg_config, tr, valid * (i < steps))[0], None
+        def body(i, learner):
+            tr, valid = self._relabelled_batch(data, table, buf, g, o, keys[i])
+            return ddpg.update(learner, self.ddpg_config, tr, valid)[0]
 
-        learner = jax.tree.map(lambda x: x[g, o], learners)
-        learner, _ = jax.lax.scan(body, learner, (jnp.arange(n), jax.random.split(key, n)))
+        # Exactly `steps` iterations (under vmap: as many as the seed that needs most).
+        learner = jax.lax.fori_loop(0, steps, body, jax.tree.map(lambda x: x[g, o], learners))
         return jax.tree.map(lambda x, y: x.at[g, o].set(y), learners, learner)
