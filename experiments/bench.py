@@ -123,8 +123,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                 overrides: Sequence[str] = (), tree: str | None = None,
                 profile_dir: str | None = None, hlo_dir: str | None = None,
                 devices: int | None = None) -> list[dict]:
-    from experiments.train import apply_overrides
-    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
     from ldsc_jax.train import make_train
 
     config = apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), overrides)
@@ -198,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
     p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
-    from experiments.train import add_device_args
+    from experiments.cli import add_device_args
     add_device_args(p_train)
     args = parser.parse_args(argv)
     if args.what == "train":
@@ -227,8 +226,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_train(args) -> int:
-    from experiments.train import BadInput, apply_overrides, device_args, validate_config
-    from ldsc_jax.agents.config import LDSCConfig
+    from experiments.cli import device_args
+    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+    from ldsc_jax.runs import BadInput, validate_config
     try:
         devices = device_args(args)
         counts = [int(b) for b in args.seeds.split(",") if b]

@@ -10,16 +10,27 @@ A state sharded over devices is saved as one array per leaf (each device writes 
 and restored onto whatever sharding the caller asks for, so a checkpoint made on N devices
 restores on M: pass `trainer.abstract_state()` (ShapeDtypeStructs carrying the target
 `sharding=`) or a live state on the target devices as `like`, or give `sharding`.
+
+The meta's writer and reader are a pair here: `run_meta` records the config, the run settings,
+progress and the map and tree files' text; `read_run_config` gives back a config whose map and
+tree resolve on this machine, whether or not it has those files.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
+
+import envs_mjx
+from ldsc_jax.agents.config import LDSCConfig, config_from_dict, config_to_dict
+from ldsc_jax.agents.methods import get_method
+from ldsc_jax.tree import resolve_tree_path
 
 # The layout of a run's files (config.json, the checkpoint's state and meta). Runs of another
 # format cannot be resumed or inspected: their state has other fields. Format 1 (no "format"
@@ -39,6 +50,34 @@ def check_format(found: Any, where: str) -> None:
     raise FormatError(f"{where}: this run is in run {version}, but this ldsc-jax reads run format {RUN_FORMAT} "
                       "(its agent state has other fields); start a new run, or resume this one with the "
                       "ldsc-jax version that wrote it")
+
+
+def run_meta(config: LDSCConfig, run: dict[str, Any], chunk: int, wall_s: float) -> dict[str, Any]:
+    """A checkpoint's meta: the format, the config, the run settings, progress, and the map and
+    tree files themselves, so a checkpoint can be inspected or resumed on a machine that lacks them."""
+    tree = resolve_tree_path(config.tree, Path(config.map).stem) if get_method(config.method).uses_tree else None
+    return dict(format=RUN_FORMAT, config=config_to_dict(config), run=run, chunk=chunk, wall_s=wall_s,
+                layout_text=envs_mjx.map_path(config.map).read_text(),
+                tree_json=Path(tree).read_text() if tree else None)
+
+
+def read_run_config(meta: dict[str, Any], where: str) -> LDSCConfig:
+    """The config recorded by `run_meta`, its map and tree written to a scratch folder when this
+    machine lacks them; FormatError for a run of another format."""
+    check_format(meta.get("format"), where)
+    config = config_from_dict(meta["config"])
+    scratch = None
+    if meta.get("layout_text") and not (config.map in envs_mjx.names() or Path(config.map).exists()):
+        scratch = Path(tempfile.mkdtemp(prefix="ldsc_checkpoint_"))
+        layout = scratch / f"{Path(config.map).stem}.toml"
+        layout.write_text(meta["layout_text"])
+        config = dataclasses.replace(config, map=str(layout))
+    if meta.get("tree_json") and config.tree and not Path(config.tree).exists():
+        scratch = scratch or Path(tempfile.mkdtemp(prefix="ldsc_checkpoint_"))
+        tree = scratch / "tree.json"
+        tree.write_text(meta["tree_json"])
+        config = dataclasses.replace(config, tree=str(tree))
+    return config
 
 
 class Checkpoints:

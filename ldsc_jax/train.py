@@ -24,8 +24,9 @@ from jax.sharding import PartitionSpec as P
 import envs_mjx
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
+from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
-from ldsc_jax.agents.types import StepInfo
+from ldsc_jax.agents.types import Agent, StepInfo
 from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
 
 
@@ -60,19 +61,18 @@ class Trainer:
         self.devices = devices_for(n_seeds, devices)
         self.mesh = seed_mesh(self.devices)
         self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
+        self.method = get_method(config.method)
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
-        self.tree = load_env_tree(self.env, config.tree) if config.method == "ldsc" else None
-        if config.method == "option_critic":
-            self.agent = OptionCritic(config.option_critic, self.env)
-        else:
-            self.agent = LDSC(config, self.env, self.tree)
+        self.tree = load_env_tree(self.env, config.tree) if self.method.uses_tree else None
+        self.agent: Agent = LDSC(config, self.env, self.tree) if self.method.skill_chaining \
+            else OptionCritic(config.option_critic, self.env)
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
         self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
         self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
         self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
-        has_fill = hasattr(self.agent, "fill_option_data")
-        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) if has_fill else None
+        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) \
+            if self.method.skill_chaining else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
         self._evaluate_many: dict[int, Any] = {}
 

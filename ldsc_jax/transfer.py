@@ -83,7 +83,7 @@ _SLOT_FIELDS = ("created", "trained", "hits", "init_execs", "needs_fit", "exampl
 def check_transfer(new_trainer, old_trainer) -> None:
     """Raise TransferError unless the old run's options fit the new run (no state needed)."""
     for trainer, role in ((new_trainer, "this run"), (old_trainer, "the checkpoint's run")):
-        if trainer.config.method not in ("ldsc", "dsc", "ddpg"):
+        if not trainer.method.transferable:
             raise TransferError(f"{role} uses method {trainer.config.method!r}; option transfer works between "
                                 "ldsc, dsc and ddpg runs (Option-Critic options are not subgoal options)")
     new_names, old_names = new_trainer.env.subgoal_names, old_trainer.env.subgoal_names

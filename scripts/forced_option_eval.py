@@ -15,7 +15,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments.inspect import load
+from ldsc_jax.runs import load
 from ldsc_jax.networks import map_output_layer
 
 

@@ -15,10 +15,9 @@ from pathlib import Path
 
 import jax
 
-import experiments.train as run_library
 import ldsc_jax.checkpoint as checkpoint
-import ldsc_jax.train as trainer_module
-from experiments.sweep import PRESETS, run_config, run_spec
+import ldsc_jax.runs.loop as run_loop
+from ldsc_jax.runs.sweep import PRESETS, run_config, run_spec
 
 times: dict[str, list[float]] = collections.defaultdict(list)
 
@@ -37,7 +36,7 @@ def timed(obj, name: str, label: str) -> None:
 def main() -> None:
     method, seeds, episodes, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])
     sweep = dataclasses.replace(PRESETS["quick"], seeds=seeds, episodes=episodes)
-    make = trainer_module.make_train
+    make = run_loop.make_train
 
     def make_timed(*args, **kwargs):
         trainer = make(*args, **kwargs)
@@ -46,10 +45,10 @@ def main() -> None:
             if getattr(trainer, name, None) is not None:
                 timed(trainer, name, label)
         return trainer
-    trainer_module.make_train = make_timed
+    run_loop.make_train = make_timed
     timed(checkpoint.Checkpoints, "save", "checkpoint")
     t0 = time.perf_counter()
-    summary = run_library.run(run_config(sweep, "key_room", method), run_spec(sweep, "key_room"), out, progress=False)
+    summary = run_loop.run(run_config(sweep, "key_room", method), run_spec(sweep, "key_room"), out, progress=False)
     total = time.perf_counter() - t0
     print(json.dumps({k: dict(calls=len(v), total_s=round(sum(v), 1), first_s=round(v[0], 1)) for k, v in times.items()}))
     print(f"total {total:.1f} s; final greedy success per seed {summary['final_eval']['success_rate']}")

@@ -32,7 +32,7 @@ jax.config.update("jax_compilation_cache_dir",
                   os.environ.get("LDSC_TEST_CACHE", os.path.join(tempfile.gettempdir(), "ldsc_jax_test_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-from experiments import train as train_mod  # noqa: E402
+from ldsc_jax.agents.config import config_from_dict  # noqa: E402
 from ldsc_jax import sharding  # noqa: E402
 from ldsc_jax.checkpoint import Checkpoints  # noqa: E402
 from ldsc_jax.train import make_train  # noqa: E402
@@ -135,7 +135,7 @@ def main(out: Path) -> None:
                                  sharding.devices_for(8, None), sharding.devices_for(3, 2), sharding.devices_for(4, 4)]
     report["devices_for_stderr"] = err.getvalue()
 
-    config = train_mod.config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
+    config = config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
     ckpt = Checkpoints(run_dir / "checkpoints")
     report["checkpoint_steps"] = ckpt.all_steps()
 

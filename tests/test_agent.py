@@ -307,7 +307,7 @@ def replay_numbers(buf):
 
 
 def test_exploration_schedules_scale_with_the_run():
-    from experiments.train import RunSpec, with_schedule_budget
+    from ldsc_jax.runs import RunSpec, with_schedule_budget
     config = with_schedule_budget(LDSCConfig(map="key_room"), RunSpec(episodes=120))
     assert config.schedule_steps == 120 * 150
     ddpg_c, option_c, subgoal_c = config.scaled_learners()

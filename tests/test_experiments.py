@@ -8,6 +8,11 @@ import pytest
 
 from experiments import sweep as sweep_mod
 from experiments import train as train_mod
+from ldsc_jax import runs
+from ldsc_jax.agents import config as config_io
+from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.runs import sweep as sweep_lib
+from ldsc_jax.train import make_train
 
 DATA = Path(__file__).parent / "data"
 SMALL = ("ddpg.hidden=[32,32]", "replay_capacity=5000", "smdp_capacity=500", "example_capacity=64")
@@ -18,22 +23,22 @@ def tiny_sweep(**kw):
                 chunk_steps=100, eval_every=2, eval_episodes=1, checkpoint_every=1,
                 tree=str(DATA / "tiny_room_tree.json"), overrides=SMALL)
     base.update(kw)
-    return sweep_mod.SweepConfig(**base)
+    return sweep_lib.SweepConfig(**base)
 
 
 @pytest.fixture(scope="module")
 def finished_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "out"
     sweep = tiny_sweep()
-    sweep_mod.validate(sweep)
-    sweep_mod.sweep_run(sweep, out, progress=False, jobs=2)     # the two runs in two worker processes
+    sweep_lib.validate(sweep)
+    sweep_lib.sweep_run(sweep, out, progress=False, jobs=2)     # the two runs in two worker processes
     return sweep, out
 
 
 def test_a_run_of_a_parallel_sweep_equals_the_run_in_this_process(finished_sweep, tmp_path):
     sweep, out = finished_sweep
-    config = sweep_mod.run_config(sweep, sweep.maps[0], "dsc")
-    alone = train_mod.run(config, sweep_mod.run_spec(sweep, sweep.maps[0]), tmp_path / "dsc", progress=False)
+    config = sweep_lib.run_config(sweep, sweep.maps[0], "dsc")
+    alone = runs.run(config, sweep_lib.run_spec(sweep, sweep.maps[0]), tmp_path / "dsc", progress=False)
     worker = json.loads((out / "tiny_room" / "dsc" / "summary.json").read_text())
     assert alone["final_eval"] == worker["final_eval"] and alone["episodes_per_seed"] == worker["episodes_per_seed"]
     rows = lambda path: [json.loads(line) for line in path.read_text().splitlines()]
@@ -100,14 +105,14 @@ def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_swee
 
 def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     sweep = tiny_sweep(episodes=6)
-    config, spec = sweep_mod.run_config(sweep, sweep.maps[0], "ldsc"), sweep_mod.run_spec(sweep, sweep.maps[0])
-    straight = train_mod.run(config, spec, tmp_path / "a", progress=False)
-    partial = train_mod.run(config, spec, tmp_path / "b", progress=False, stop_after_chunks=2)
+    config, spec = sweep_lib.run_config(sweep, sweep.maps[0], "ldsc"), sweep_lib.run_spec(sweep, sweep.maps[0])
+    straight = runs.run(config, spec, tmp_path / "a", progress=False)
+    partial = runs.run(config, spec, tmp_path / "b", progress=False, stop_after_chunks=2)
     assert partial["interrupted"]
     # A half-written chunk after the last checkpoint is dropped and regenerated.
     with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
         f.write(json.dumps({"chunk": 99, "seed": 0}) + "\n")
-    resumed = train_mod.run(config, spec, tmp_path / "b", resume=True, progress=False)
+    resumed = runs.run(config, spec, tmp_path / "b", resume=True, progress=False)
     assert resumed["final_eval"] == straight["final_eval"]
     assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
     assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "b" / "episodes.jsonl").read_text()
@@ -121,6 +126,7 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     (["--set", "max_options=0"], "max_options must be a positive integer"),
     (["--set", "nonsense=1"], "unknown field 'nonsense'"),
     (["--set", "gestation"], "expected KEY=VALUE"),
+    (["--set", "ddpg.gamma=0.5"], "unknown field 'gamma'"),     # removed: it never changed anything
     (["--maps", "u_maze,e_maze", "--tree", "x.json"], "--tree applies to one map"),
 ])
 def test_bad_sweep_values_exit_2_before_writing(tmp_path, capsys, argv, phrase):
@@ -154,20 +160,40 @@ def test_config_file_and_overrides_resolve(tmp_path):
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
     sweep, out, resume, _, devices, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
     assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
-    paper = sweep_mod.PRESETS["paper"]
+    paper = sweep_lib.PRESETS["paper"]
     assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
-    config = train_mod.apply_overrides(sweep_mod.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
+    config = config_io.apply_overrides(sweep_lib.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
     assert config.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
-    assert train_mod.config_from_dict(train_mod.config_to_dict(config)) == config
+    assert config_io.config_from_dict(config_io.config_to_dict(config)) == config
     # A config saved before a field existed resumes with the value it was trained with.
-    saved = train_mod.config_to_dict(config)
+    saved = config_io.config_to_dict(config)
     del saved["global_noise_every_step"]
-    assert config.global_noise_every_step and not train_mod.config_from_dict(saved).global_noise_every_step
+    assert config.global_noise_every_step and not config_io.config_from_dict(saved).global_noise_every_step
+    # A removed field that older runs saved is dropped on load.
+    saved["ddpg"]["gamma"] = 0.99
+    assert config_io.config_from_dict(saved).ddpg == config.ddpg
+
+
+def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
+    from ldsc_jax.agents.methods import METHODS, get_method
+    from ldsc_jax.agents.option_critic import OptionCritic
+    from ldsc_jax.agents.ldsc import LDSC
+    assert list(METHODS) == ["ldsc", "dsc", "ddpg", "option_critic"]
+    assert [m.name for m in METHODS.values() if m.transferable] == ["ldsc", "dsc", "ddpg"]
+    assert [m.name for m in METHODS.values() if m.uses_tree] == ["ldsc"]
+    with pytest.raises(ValueError, match="unknown method 'ppo': choose from ldsc, dsc, ddpg, option_critic"):
+        get_method("ppo")
+    for name, method in METHODS.items():
+        trainer = make_train(LDSCConfig(method=name, map="u_maze", tree=None), 1)
+        assert trainer.method is method and isinstance(trainer.agent, LDSC if method.skill_chaining else OptionCritic)
+        assert (trainer.tree is not None) == method.uses_tree
+        if method.skill_chaining:
+            assert (trainer.agent.O > 1) == method.learned_options
 
 
 def test_reward_curve_statistics():
     episodes = [{"seed": s, "episode_return": float(r)} for s in range(2) for r in ([-10] * 5 if s == 0 else [-20] * 5)]
-    x, mean, half = sweep_mod.reward_curves(episodes, seeds=2, window=2)
+    x, mean, half = sweep_lib.reward_curves(episodes, seeds=2, window=2)
     np.testing.assert_allclose(mean, -15.0)
     np.testing.assert_allclose(half, 1.96 * np.std([-10, -20], ddof=1) / np.sqrt(2))
     assert len(x) == 4
@@ -203,7 +229,7 @@ def test_inspect_works_without_the_original_files(tmp_path, capsys):
     shutil.copy(DATA / "tiny_room.toml", layout)
     tree.write_text((DATA / "tiny_room_tree.json").read_text().replace('"tiny_room"', '"room"'))
     sweep = tiny_sweep(maps=(str(layout),), methods=("ldsc",), tree=str(tree), episodes=2)
-    sweep_mod.sweep_run(sweep, tmp_path / "out", progress=False)
+    sweep_lib.sweep_run(sweep, tmp_path / "out", progress=False)
     moved = tmp_path / "elsewhere"
     shutil.copytree(tmp_path / "out" / "room" / "ldsc" / "checkpoints", moved)
     layout.unlink(), tree.unlink()

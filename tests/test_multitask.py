@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import envs_mjx
-from experiments import train as train_mod
+from ldsc_jax import runs
+from ldsc_jax.checkpoint import run_meta
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, load_env_tree
 from ldsc_jax.checkpoint import Checkpoints
@@ -48,8 +49,8 @@ def two_task_run(tmp_path_factory):
     task, subgoal, option = (np.concatenate(x) for x in zip(*steps))     # [steps, seeds]
     run_dir = tmp_path_factory.mktemp("two_task") / "run"
     ckpt = Checkpoints(run_dir / "checkpoints")
-    spec = train_mod.RunSpec(seeds=2, chunk_steps=CHUNK)
-    ckpt.save(CHUNKS, state, train_mod._meta(config, spec, CHUNKS, 0.0))
+    spec = runs.RunSpec(seeds=2, chunk_steps=CHUNK)
+    ckpt.save(CHUNKS, state, run_meta(config, dataclasses.asdict(spec), CHUNKS, 0.0))
     ckpt.close()
     return trainer, state, logs, (task, subgoal, option), run_dir
 
@@ -84,7 +85,7 @@ def test_options_created_in_one_task_are_used_by_the_other(two_task_run):
 
 def test_evaluation_reports_each_task(two_task_run):
     trainer, state, _, _, _ = two_task_run
-    ev = train_mod.evaluate(trainer, state, jax.random.PRNGKey(3), n_episodes=2)
+    ev = runs.evaluate(trainer, state, jax.random.PRNGKey(3), n_episodes=2)
     assert [t["task"] for t in ev["by_task"]] == [0, 1]
     assert ev["by_task"][1]["instruction"].startswith("Take the blue key")
     per_task = np.array([t["success_rate"] for t in ev["by_task"]])
@@ -126,7 +127,7 @@ def test_transfer_copies_options_and_values(two_task_run):
     trainer, state, _, _, run_dir = two_task_run
     new = make_train(two_task_config(tree=str(DATA / "two_task_room_tree.json")), n_seeds=3, chunk_steps=CHUNK)
     fresh = new.init(jax.random.PRNGKey(9))
-    moved, report = train_mod.init_from(new, fresh, run_dir)
+    moved, report = runs.init_from(new, fresh, run_dir)
     assert report["seeds_from"] == [0, 1, 0] and report["option_dqn"] == "copied"
     assert report["subgoal_dqn"].startswith("copied")
     for i, j in enumerate([0, 1, 0]):
@@ -191,14 +192,14 @@ def test_sweep_compares_transfer_with_scratch_and_reports_tasks(two_task_run, tm
 
 
 def test_episodes_to_90_percent():
-    from experiments.sweep import episodes_to
+    from ldsc_jax.runs.sweep import episodes_to
     rows = [dict(seed=0, success=s) for s in [0] * 5 + [1] * 12] + [dict(seed=1, success=0)] * 20
     assert episodes_to(rows, 0) == 14.0          # episodes 5..14 are the first window with 9 successes of 10
     assert np.isnan(episodes_to(rows, 1))
 
 
 def test_inspect_reports_values_per_task(two_task_run):
-    from experiments.inspect import tree_values
+    from ldsc_jax.runs.report import tree_values
     trainer, state, _, _, _ = two_task_run
     lines = tree_values(trainer, state, seed=0)
     assert lines[0].startswith("  task 0: Reach the red ball.") and any("task 1:" in l for l in lines)

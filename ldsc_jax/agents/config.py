@@ -1,16 +1,19 @@
-"""Configuration of the LDSC agent and its training loop (frozen dataclasses)."""
+"""Configuration of the LDSC agent and its training loop (frozen dataclasses), their JSON form
+(`config_to_dict` / `config_from_dict`) and command-line overrides (`apply_overrides`)."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+from typing import Any, Sequence
 
+from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.agents.option_critic import OptionCriticConfig
 from ldsc_jax.classifiers import ClassifierConfig
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.learners.dqn import DQNConfig
 
 
-METHODS = ("ldsc", "dsc", "ddpg", "option_critic")
 TASK_SCHEDULES = ("uniform", "round_robin", "curriculum")
 OPTION_UPDATES = ("executing", "all")
 # DSC-ICLR's default run (SkillChainingAgentClass.py: 200 episodes of up to 1,000 steps): the
@@ -26,7 +29,7 @@ class LDSCConfig:
     code (shared/reference/DSC_NOTES.md); docs/ALGORITHM.md lists every choice.
     """
 
-    method: str = "ldsc"             # "ldsc", "dsc" (one chain to the final goal), "ddpg" (flat), "option_critic"
+    method: str = "ldsc"             # a name of ldsc_jax.agents.methods.METHODS: ldsc, dsc, ddpg, option_critic
     map: str = "point_maze"          # shipped map name or layout-file path
     tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
     time_limit: int | None = None    # episode length override (None: the map's own)
@@ -116,3 +119,102 @@ class LDSCConfig:
         ddpg = dataclasses.replace(self.ddpg, eps_decay=self.ddpg.eps_decay / f,
                                    eps_decay_option=self.ddpg.eps_decay_option / f)
         return ddpg, stretch(self.option_dqn), stretch(self.subgoal_dqn)
+
+
+# ---------------------------------------------------------------- JSON form and overrides
+
+# Fields added after run format 2 began, with the values that reproduce the runs written before
+# them (a saved config lacking a field resumes as it was trained).
+LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
+# Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
+REMOVED_FIELDS = {"ddpg": ("gamma",)}
+_SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig,
+             "option_critic": OptionCriticConfig}
+
+
+class OverrideError(ValueError):
+    """A `--set KEY=VALUE` that names no field or gives a value of the wrong type."""
+
+
+def config_to_dict(config: LDSCConfig) -> dict[str, Any]:
+    """The config as JSON-ready nested dicts (what config.json and checkpoints keep)."""
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(data: dict[str, Any]) -> LDSCConfig:
+    """The config saved by `config_to_dict` (also by older runs of the same format)."""
+    kwargs = dict(LEGACY_VALUES)
+    for key, value in data.items():
+        if key in _SECTIONS:
+            removed = REMOVED_FIELDS.get(key, ())
+            value = _SECTIONS[key](**{k: tuple(v) if isinstance(v, list) else v
+                                      for k, v in value.items() if k not in removed})
+        kwargs[key] = value
+    return LDSCConfig(**kwargs)
+
+
+def apply_overrides(config, overrides: Sequence[str]):
+    """`key=value` or `section.key=value` (e.g. `ddpg.actor_lr=3e-4`) applied to a frozen config;
+    OverrideError (naming the item) for an unknown field or a value of the wrong type."""
+    for item in overrides:
+        if "=" not in item:
+            raise OverrideError(f"--set {item!r}: expected KEY=VALUE, e.g. --set gestation=3")
+        key, raw = item.split("=", 1)
+        value = _json_or_text(raw)
+        try:
+            config = _replace_path(config, key.split("."), tuple(value) if isinstance(value, list) else value, item)
+        except OverrideError:
+            raise
+        except (TypeError, ValueError) as err:
+            raise OverrideError(f"--set {item!r}: {err}") from None
+    return config
+
+
+def _replace_path(obj, parts: list[str], value, item: str):
+    names = {f.name for f in dataclasses.fields(obj)}
+    if parts[0] not in names:
+        raise OverrideError(f"--set {item!r}: unknown field {parts[0]!r}; fields are {', '.join(sorted(names))}")
+    if len(parts) > 1:
+        child = getattr(obj, parts[0])
+        if not dataclasses.is_dataclass(child):
+            raise OverrideError(f"--set {item!r}: {parts[0]!r} is not a config section")
+        value = _replace_path(child, parts[1:], value, item)
+    else:
+        field = next(f for f in dataclasses.fields(obj) if f.name == parts[0])
+        if value is None and "None" in str(field.type):
+            return dataclasses.replace(obj, **{parts[0]: None})
+        value = _coerce(getattr(obj, parts[0]), value, item)
+    return dataclasses.replace(obj, **{parts[0]: value})
+
+
+def _coerce(current, value, item: str):
+    """`value` in the type of the field's default (`current`), or OverrideError saying what is expected."""
+    if current is None or dataclasses.is_dataclass(current):
+        return value
+    if isinstance(current, tuple):
+        if isinstance(value, str):
+            value = tuple(_json_or_text(v.strip()) for v in value.strip("()[]").split(",") if v.strip())
+        if not isinstance(value, tuple) or not all(_same_kind(current[0] if current else v, v) for v in value):
+            kind = type(current[0]).__name__ if current else "value"
+            raise OverrideError(f"--set {item!r}: expected a list of {kind}s, e.g. [{', '.join(map(str, current))}]")
+        return value
+    if not _same_kind(current, value):
+        name = type(current).__name__
+        raise OverrideError(f"--set {item!r}: expected {'an' if name[0] in 'aeiou' else 'a'} {name}, e.g. {current!r}")
+    return float(value) if isinstance(current, float) else value
+
+
+def _json_or_text(text: str):
+    """`text` decoded as JSON (a number, list, true, null...), or the text itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _same_kind(current, value) -> bool:
+    if isinstance(current, bool) or isinstance(value, bool):
+        return isinstance(current, bool) and isinstance(value, bool)
+    if isinstance(current, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(current))

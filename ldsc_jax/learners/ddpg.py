@@ -30,7 +30,6 @@ class DDPGConfig:
     critic_lr: float = 1e-3
     critic_weight_decay: float = 1e-2  # PyTorch-Adam-style L2: wd * params added to the gradient
     tau: float = 0.01  # target <- tau * online + (1 - tau) * target
-    gamma: float = 0.99  # used by callers to build `Transition.discount`, never by `update`
     batch_size: int = 64
     ou_theta: float = 0.15
     ou_sigma: float = 0.2

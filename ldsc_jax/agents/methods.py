@@ -1,0 +1,45 @@
+"""The methods this project trains, as data: what each one is made of.
+
+Everything that differs between LDSC and its baselines outside an agent's own arrays reads
+these fields (never the method's name), so a new method is one entry here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One trainable method."""
+
+    name: str
+    summary: str
+    skill_chaining: bool    # the LDSC machinery: subgoals, an option table, DDPG option learners
+    uses_tree: bool         # subgoals from the LLM's tree; otherwise one subgoal, the task's final goal
+    learned_options: bool   # skill chains grow; otherwise each subgoal has only its global option
+
+    @property
+    def transferable(self) -> bool:
+        """Whether its options can seed another run (`--init-from`)."""
+        return self.skill_chaining
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("ldsc", "LLM-guided skill chaining: the LLM's subgoal tree, a skill chain per subgoal",
+           skill_chaining=True, uses_tree=True, learned_options=True),
+    Method("dsc", "Deep Skill Chaining: one skill chain back from the task's final goal",
+           skill_chaining=True, uses_tree=False, learned_options=True),
+    Method("ddpg", "flat DDPG on the task reward (one learner, no options)",
+           skill_chaining=True, uses_tree=False, learned_options=False),
+    Method("option_critic", "Option-Critic with continuous intra-option policies",
+           skill_chaining=False, uses_tree=False, learned_options=False),
+)}
+
+
+def get_method(name: str) -> Method:
+    """The method called `name`, or ValueError listing the methods."""
+    try:
+        return METHODS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown method {name!r}: choose from {', '.join(METHODS)}") from None
