@@ -19,6 +19,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ldsc_jax.agents.methods import get_method
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 
@@ -29,7 +31,7 @@ def ldsc_or_ddpg(method, seeds, chunks, variants):
         ddpg_kw = {k[5:]: v for k, v in kw.items() if k.startswith("ddpg.")}
         top = {k: v for k, v in kw.items() if not k.startswith("ddpg.")}
         top.setdefault("schedule_steps", 500 * chunks)
-        cfg = small_config(method=method, **({} if method == "ldsc" else {"tree": None}), **top)
+        cfg = small_config(method=method, **({} if get_method(method).uses_tree else {"tree": None}), **top)
         cfg = dataclasses.replace(cfg, ddpg=dataclasses.replace(cfg.ddpg, **ddpg_kw))
         trainer, state, ep = train_logs(cfg, seeds=seeds, chunks=chunks)
         late = np.array([ep["success"][ep["seed"] == s][-20:].mean() for s in range(seeds)])
@@ -63,7 +65,7 @@ def option_critic(seeds, chunks, variants):
 
 if __name__ == "__main__":
     method, seeds, chunks, variants = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), ast.literal_eval(sys.argv[4])
-    if method == "option_critic":
-        option_critic(seeds, chunks, variants)
-    else:
+    if get_method(method).skill_chaining:
         ldsc_or_ddpg(method, seeds, chunks, variants)
+    else:
+        option_critic(seeds, chunks, variants)
