@@ -298,8 +298,10 @@ def parse_layout(text: str, source: str = "<string>", name: str | None = None) -
     for o in objects:
         for req in o.requires:
             if req not in names or req == o.name:
+                others = [n for n in names if n != o.name]
                 raise p.fail(f"object '{o.name}' requires unknown subgoal '{req}'", p.table_line(o.name),
-                             f"known objects: {', '.join(n for n in names if n != o.name)}")
+                             f"known objects: {', '.join(others)}" if others else
+                             "the map has no other object; remove this requires or add the object it names")
     finals = [o.name for o in objects if o.final]
     if len(finals) != 1:
         raise p.fail(f"exactly one object must have final = true, found {len(finals)}"
@@ -321,10 +323,20 @@ def _check_acyclic(objects: list[MapObject], p: _Parser) -> None:
     while len(done) < len(requires):
         ready = [n for n, r in requires.items() if n not in done and r <= done]
         if not ready:
-            stuck = sorted(set(requires) - done)
-            raise p.fail(f"the 'requires' of objects {', '.join(stuck)} form a cycle, so they can never be reached",
-                         p.table_line(stuck[0]))
+            cycle = _a_cycle(requires, done)
+            raise p.fail(f"the 'requires' of objects {' -> '.join(cycle + cycle[:1])} form a cycle, so they can "
+                         "never be reached", p.table_line(cycle[0]))
         done.update(ready)
+
+
+def _a_cycle(requires: dict[str, set[str]], done: set[str]) -> list[str]:
+    """The members of one cycle among the objects not `done`, in requires order: follow one
+    unmet requirement from object to object until an object repeats."""
+    path, node = [], sorted(set(requires) - done)[0]
+    while node not in path:
+        path.append(node)
+        node = sorted(requires[node] - done)[0]
+    return path[path.index(node):]
 
 
 def load_layout(path: str | Path) -> MapSpec:

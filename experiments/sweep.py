@@ -27,7 +27,7 @@ from typing import Sequence
 from experiments.cli import add_device_args, device_args
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.checkpoint import FormatError, check_format
-from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput
+from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, Interrupted, RunWriteError, interrupted_line, is_fresh
 from ldsc_jax.runs.sweep import PRESETS, SweepConfig, sweep_from_dict, sweep_run, validate
 
 
@@ -82,7 +82,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
         except (json.JSONDecodeError, TypeError, KeyError) as err:
             raise BadInput(f"{out / 'sweep.json'}: cannot read the sweep's settings ({err})") from None
         return sweep, out, True, not args.no_progress, devices, args.jobs
-    if out.exists() and any(out.iterdir()):
+    if not is_fresh(out):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
     sweep = PRESETS[args.preset]
     if args.config:
@@ -114,9 +114,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs)
-    except BadInput as err:      # a run folder of another format, say
+    except BadInput as err:      # another writer, a run folder of another format
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunWriteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    except (Interrupted, KeyboardInterrupt) as err:
+        print(interrupted_line(err, f"python -m experiments.sweep --out {out} --resume"), file=sys.stderr)
+        return getattr(err, "exit_code", 130)
     print((out / "results.md").read_text())
     print(f"results in {out}/ (results.md, results.csv, reward_curves.png, one folder per run)")
     return 0

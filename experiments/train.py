@@ -19,8 +19,8 @@ from typing import Sequence
 from experiments.cli import add_device_args, device_args
 from ldsc_jax.agents.config import LDSCConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, load_run_config, run,
-                           validate_config)
+from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, Interrupted, RunSpec, RunWriteError, check_checkpoint,
+                           interrupted_line, is_fresh, load_run_config, run, validate_config)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -56,7 +56,7 @@ def run_settings(args: argparse.Namespace):
         if not (out / "config.json").exists():
             raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
         return (*load_run_config(out), out)
-    if out.exists() and any(out.iterdir()):
+    if not is_fresh(out):
         raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
                        "that run or choose another --out")
     config = apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set)
@@ -80,9 +80,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress, devices=devices)
-    except BadInput as err:   # a resumed run of another format, --init-from options that do not fit
+    except BadInput as err:   # another writer, a resumed run of another format, options that do not fit
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunWriteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    except (Interrupted, KeyboardInterrupt) as err:
+        print(interrupted_line(err, f"python -m experiments.train --out {out} --resume"), file=sys.stderr)
+        return getattr(err, "exit_code", 130)
     print(json.dumps({k: summary[k] for k in ("map", "seeds", "devices", "env_steps_per_seed", "train_wall_s",
                                               "final_eval")}))
     return 0

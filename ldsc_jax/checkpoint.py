@@ -38,6 +38,16 @@ from ldsc_jax.tree import resolve_tree_path
 RUN_FORMAT = 2
 
 
+class DamagedCheckpointError(ValueError):
+    """No checkpoint of a folder could be read; the message says why for each."""
+
+
+def short_reason(err: BaseException, limit: int = 160) -> str:
+    """The first line of an error, at most `limit` characters (tensorstore's run to kilobytes)."""
+    text = (str(err).strip().splitlines() or [type(err).__name__])[0]
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class FormatError(ValueError):
     """A run written in another format; the message names both formats and what to do."""
 
@@ -124,8 +134,28 @@ class Checkpoints:
                                                                  meta=ocp.args.JsonRestore()))
         return _from_flat(out["state"], like), out["meta"]
 
+    def restore_intact(self, like: Any, sharding: jax.sharding.Sharding | None = None):
+        """(state, meta, step, skipped) of the newest checkpoint that reads back whole; `skipped`
+        lists (step, reason) of the newer ones that did not. DamagedCheckpointError if none does."""
+        skipped = []
+        for step in sorted(self.all_steps(), reverse=True):
+            try:
+                state, meta = self.restore(like, step, sharding)
+            except Exception as err:      # orbax and tensorstore raise many kinds for damaged files
+                skipped.append((step, short_reason(err)))
+                continue
+            return state, meta, step, skipped
+        raise DamagedCheckpointError(_damaged(self.directory, skipped))
+
     def close(self) -> None:
         self.manager.close()
+
+
+def _damaged(directory: Path, skipped: list[tuple[int, str]]) -> str:
+    if not skipped:
+        return f"{directory}: no checkpoint found"
+    return (f"{directory}: no checkpoint can be read (" + "; ".join(f"step {s}: {r}" for s, r in skipped)
+            + "); start a new run")
 
 
 def _to_flat(tree: Any) -> dict[str, Any]:

@@ -14,6 +14,7 @@ between calls. The device count changes the results only by float rounding (READ
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import jax
@@ -95,6 +96,18 @@ class Trainer:
     def shard(self, state: LDSCState) -> LDSCState:
         """`state` on this trainer's devices (a no-op for a state that is already there)."""
         return jax.device_put(state, self.sharding)
+
+    def compile(self) -> float:
+        """Compile the training programs now (the chunk and, for methods that grow options, the
+        structural work) instead of at their first call; returns the seconds it took. A run
+        reports this apart from its training time."""
+        t0 = time.perf_counter()
+        abstract_state = self.abstract_state()
+        self._chunk = self._chunk.lower(abstract_state).compile()
+        if self.method.learned_options:
+            self._structural = self._structural.lower(abstract_state).compile()
+            self._fill = self._fill.lower(abstract_state).compile()
+        return time.perf_counter() - t0
 
     def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
         step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))

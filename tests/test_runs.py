@@ -1,0 +1,142 @@
+"""Runs that survive anything: one writer per folder, damaged checkpoints, partial logs,
+interrupts, failed writes, bad sizes (the run library, ldsc_jax.runs)."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from experiments import inspect as inspect_mod
+from experiments import train as train_mod
+from ldsc_jax import runs
+from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+from ldsc_jax.checkpoint import Checkpoints
+from ldsc_jax.runs.lock import LOCK_NAME
+
+DATA = Path(__file__).parent / "data"
+ROOT = Path(__file__).parent.parent
+SMALL = ["ddpg.hidden=[32,32]", "replay_capacity=5000", "smdp_capacity=500"]
+ARGS = ["--method", "ddpg", "--map", str(DATA / "tiny_room.toml"), "--seeds", "2", "--episodes", "1000",
+        "--max-steps", "400", "--chunk-steps", "100", "--eval-every", "2", "--eval-episodes", "1",
+        "--checkpoint-every", "1", "--no-progress"] + [a for s in SMALL for a in ("--set", s)]
+
+
+def config_and_spec():
+    config = apply_overrides(LDSCConfig(method="ddpg", map=str(DATA / "tiny_room.toml"), tree=None), SMALL)
+    spec = runs.RunSpec(seeds=2, episodes=1000, max_steps=400, chunk_steps=100, eval_every=2, eval_episodes=1,
+                        checkpoint_every=1)
+    return config, spec
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """An uninterrupted run: what every recovered run must end up as."""
+    out = tmp_path_factory.mktemp("straight") / "run"
+    config, spec = config_and_spec()
+    return runs.run(config, spec, out, progress=False), out
+
+
+def same_files(a: Path, b: Path):
+    for name in ("episodes.jsonl", "evals.jsonl"):
+        assert (a / name).read_text() == (b / name).read_text(), name
+
+
+def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / LOCK_NAME).write_text(json.dumps({"pid": writer.pid, "host": os.uname().nodename}))
+        assert train_mod.main(ARGS + ["--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"another run is writing here (pid {writer.pid}" in err
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]        # nothing written
+    finally:
+        writer.kill()
+        writer.wait()
+    # The writer is gone: its lock is stale and the run takes the folder.
+    config, spec = config_and_spec()
+    partial = runs.run(config, spec, out, progress=False, stop_after_chunks=1)
+    assert partial["interrupted"] and not (out / LOCK_NAME).exists()
+
+
+def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straight, tmp_path, capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    config, spec = config_and_spec()
+    runs.run(config, spec, out, progress=False, stop_after_chunks=3)
+    latest = out / "checkpoints" / "3"
+    for f in (latest / "state").rglob("*"):          # every data file of the newest checkpoint cut in half
+        if f.is_file() and f.stat().st_size > 1:
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    assert inspect_mod.main([str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "checkpoint 3 cannot be read" in err and "using checkpoint 2" in err and len(err) < 600
+    with (out / "episodes.jsonl").open("a") as f:
+        f.write('{"seed": 0, "episode": 99, "env_st')        # a crash in the middle of a write
+    resumed = runs.run(config, spec, out, resume=True, progress=False)
+    assert "checkpoint 3 cannot be read" in capsys.readouterr().err
+    assert resumed["final_eval"] == summary["final_eval"]
+    same_files(reference, out)
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight, tmp_path, capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    config, spec = config_and_spec()
+    runs.run(config, runs.RunSpec(**{**spec.__dict__, "checkpoint_every": 100}), out, progress=False,
+             stop_after_chunks=2)
+    assert (out / "episodes.jsonl").exists() and not any((out / "checkpoints").iterdir())
+    assert train_mod.main(["--out", str(out), "--resume"]) == 0
+    assert "no checkpoint yet; starting the run over" in capsys.readouterr().err
+    same_files(reference, out)
+    # A folder that only a kill during compilation left behind is a fresh start.
+    shutil.rmtree(out)
+    (out / "checkpoints").mkdir(parents=True)
+    assert runs.is_fresh(out) and not runs.is_fresh(reference)
+
+
+def test_bad_sizes_exit_2_before_anything_is_created(tmp_path, capsys):
+    for bad in ("ddpg.hidden=[0]", "option_dqn.hidden=[]", "ddpg.batch_size=0", "ddpg.actor_lr=-1"):
+        out = tmp_path / bad.split("=")[0]
+        assert train_mod.main(ARGS + ["--set", bad, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and err.count("\n") == 1 and not out.exists(), (bad, err)
+
+
+def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_stays(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    save = Checkpoints.save
+
+    def full_disk(self, step, state, meta):
+        if step >= 2:
+            raise OSError(28, "No space left on device")
+        save(self, step, state, meta)
+    monkeypatch.setattr(Checkpoints, "save", full_disk)
+    assert train_mod.main(ARGS + ["--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write checkpoint 2 (" in err and "checkpoint 1 is intact" in err
+    monkeypatch.setattr(Checkpoints, "save", save)
+    assert Checkpoints(out / "checkpoints").all_steps() == [1]
+    assert train_mod.main(["--out", str(out), "--resume"]) == 0
+
+
+def test_ctrl_c_stops_with_exit_130_and_names_the_resume_command(tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.train", *ARGS, "--max-steps", "100000",
+                             "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    for line in proc.stdout:                 # the first progress line: training has started
+        if line.startswith("chunk 1 "):
+            break
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert err.count("\n") == 1 and "interrupted (SIGINT)" in err and f"--out {out} --resume" in err
+    assert not (out / LOCK_NAME).exists()
