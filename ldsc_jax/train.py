@@ -76,6 +76,7 @@ class Trainer:
             if self.method.skill_chaining else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
         self._evaluate_many: dict[int, Any] = {}
+        self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
@@ -98,16 +99,21 @@ class Trainer:
         return jax.device_put(state, self.sharding)
 
     def compile(self) -> float:
-        """Compile the training programs now (the chunk and, for methods that grow options, the
-        structural work) instead of at their first call; returns the seconds it took. A run
-        reports this apart from its training time."""
+        """Compile the chunk program now instead of at its first call; returns the seconds it
+        took. The structural programs compile at their first use (many runs never need them);
+        `compile_s` adds up every compile of this trainer, which a run reports apart from its
+        training time."""
+        self._chunk = self._compiled(self._chunk, self.abstract_state())
+        return self.compile_s
+
+    def _compiled(self, program, state):
+        """`program` compiled ahead of time for `state`'s shapes (the time goes to `compile_s`)."""
+        if not hasattr(program, "lower"):
+            return program                     # compiled already
         t0 = time.perf_counter()
-        abstract_state = self.abstract_state()
-        self._chunk = self._chunk.lower(abstract_state).compile()
-        if self.method.learned_options:
-            self._structural = self._structural.lower(abstract_state).compile()
-            self._fill = self._fill.lower(abstract_state).compile()
-        return time.perf_counter() - t0
+        compiled = program.lower(state).compile()
+        self.compile_s += time.perf_counter() - t0
+        return compiled
 
     def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
         step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))
@@ -136,8 +142,10 @@ class Trainer:
         """The rare structural work between chunks: classifier fits and new options (when some
         seed asked for them), then the data of each new option, one option per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
+            self._structural = self._compiled(self._structural, state)
             state = self._structural(state)
         while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):
+            self._fill = self._compiled(self._fill, state)
             state = self._fill(state)
         return state
 
