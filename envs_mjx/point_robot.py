@@ -110,6 +110,13 @@ def actuator_controls(qpos: jax.Array, action: jax.Array, physics: PhysicsConfig
     return jnp.stack([speed * jnp.cos(qpos[2]), speed * jnp.sin(qpos[2]), a[1] * physics.max_turn_rate])
 
 
+def _observation(qpos: jax.Array, qvel: jax.Array, achieved: jax.Array) -> jax.Array:
+    """[x, y, cos(theta), sin(theta), xdot, ydot, thetadot, flags...] (any leading shape)."""
+    heading = qpos[..., 2:3]
+    return jnp.concatenate([qpos[..., :2], jnp.cos(heading), jnp.sin(heading), qvel, achieved.astype(jnp.float32)],
+                           axis=-1)
+
+
 class PointMazeEnv:
     """A maze map with the point robot; `reset` and `step` are pure, jit- and vmap-able.
 
@@ -121,6 +128,7 @@ class PointMazeEnv:
     """
 
     action_size = 2
+    robot_obs_size = 7   # x, y, cos(theta), sin(theta), xdot, ydot, thetadot; the subgoal flags follow
 
     def __init__(self, spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(),
                  time_limit: int | None = None):
@@ -139,7 +147,7 @@ class PointMazeEnv:
             req[i, [index[r] for r in o.requires]] = True
         self.requires = req                      # requires[i, j]: subgoal i needs j first
         self.starts = np.array(spec.starts, np.float32)
-        self.observation_size = 7 + len(self.subgoal_names)
+        self.observation_size = self.robot_obs_size + len(self.subgoal_names)
 
     @property
     def name(self) -> str:
@@ -150,8 +158,7 @@ class PointMazeEnv:
         return len(self.subgoal_names)
 
     def observe(self, data: mjx.Data, achieved: jax.Array) -> jax.Array:
-        q, v = data.qpos, data.qvel
-        return jnp.concatenate([q[:2], jnp.cos(q[2:3]), jnp.sin(q[2:3]), v, achieved.astype(jnp.float32)])
+        return _observation(data.qpos, data.qvel, achieved)
 
     def update_achieved(self, xy: jax.Array, achieved: jax.Array) -> jax.Array:
         """Subgoal flags after the robot is at `xy`: reached objects whose prerequisites hold."""
@@ -188,7 +195,7 @@ class PointMazeEnv:
         return data
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """One env step. Stepping a finished episode is allowed; callers reset on `done`."""
+        """One env step. Stepping a finished episode is allowed; `auto_reset_step` resets on `done`."""
         data = self.physics_step(state.data, action)
         achieved = self.update_achieved(data.qpos[:2], state.achieved)
         terminated = achieved[self.final_index]
@@ -199,13 +206,32 @@ class PointMazeEnv:
                         done=terminated | truncated, terminated=terminated, truncated=truncated,
                         achieved=achieved, steps=steps)
 
+    def auto_reset_step(self, state: EnvState, action: jax.Array, key: jax.Array) -> tuple[EnvState, EnvState]:
+        """One env step that starts a fresh episode where it ends one (Brax's AutoResetWrapper,
+        keeping the terminal observation): (outcome, start). `outcome` is the step's result,
+        whose obs is the transition's next observation even when the episode ended; `start` is
+        the state the next step starts from: `reset(key)` where `outcome.done`, else `outcome`."""
+        outcome = self.step(state, action)
+        fresh = self.reset(key)
+        start = jax.tree.map(lambda a, b: jnp.where(outcome.done, a, b), fresh, outcome)
+        return outcome, start
+
     def xy(self, obs: jax.Array) -> jax.Array:
         """Robot position from an observation (the classifiers' input)."""
         return obs[..., :2]
 
     def flags(self, obs: jax.Array) -> jax.Array:
         """Subgoal flags from an observation."""
-        return obs[..., 7:] > 0.5
+        return obs[..., self.robot_obs_size:] > 0.5
+
+    def observation_at(self, xy: jax.Array, flags: jax.Array) -> jax.Array:
+        """The observation of the robot at rest at `xy` [..., 2], heading 0, with subgoal flags
+        `flags` [..., S] (for reports: values and classifiers over positions)."""
+        xy = jnp.asarray(xy, jnp.float32)
+        flags = jnp.broadcast_to(jnp.asarray(flags, bool), xy.shape[:-1] + (self.n_subgoals,))
+        batch = xy.shape[:-1]
+        qpos = jnp.concatenate([xy, jnp.zeros(batch + (1,))], axis=-1)
+        return _observation(qpos, jnp.zeros(batch + (3,)), flags)
 
     def __repr__(self) -> str:
         return (f"PointMazeEnv({self.name!r}, subgoals={list(self.subgoal_names)}, "

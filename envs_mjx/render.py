@@ -85,10 +85,10 @@ def random_rollouts(env, n: int, steps: int, seed: int = 0) -> list[np.ndarray]:
             s, a = carry
             a = jnp.clip(0.8 * a + 0.4 * jax.random.normal(k, (2,)), -1, 1).at[0].set(1.0)
             s = env.step(s, a)
-            return (s, a), s.obs[:2]
+            return (s, a), env.xy(s.obs)
 
         _, xy = jax.lax.scan(body, (state, jnp.zeros(2)), jax.random.split(k1, steps))
-        return jnp.concatenate([state.obs[None, :2], xy])
+        return jnp.concatenate([env.xy(state.obs)[None], xy])
 
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     return list(np.asarray(jax.jit(jax.vmap(one))(keys)))

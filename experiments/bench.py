@@ -51,7 +51,7 @@ def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
 def env_programs(env, batch: int, steps: int):
     """Jitted rollouts of `steps` env steps at `batch`: the full env and bare MJX."""
     reset = jax.vmap(env.reset)
-    step = jax.vmap(env.step)
+    auto_reset_step = jax.vmap(env.auto_reset_step)
 
     @jax.jit
     def env_rollout(key):
@@ -60,10 +60,7 @@ def env_programs(env, batch: int, steps: int):
         def body(s, k):
             k_act, k_reset = jax.random.split(k)
             a = jax.random.uniform(k_act, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = step(s, a)
-            fresh = reset(jax.random.split(k_reset, batch))
-            s = jax.tree_util.tree_map(lambda f, o: jnp.where(
-                s.done.reshape((-1,) + (1,) * (o.ndim - 1)), f, o), fresh, s)
+            _, s = auto_reset_step(s, a, jax.random.split(k_reset, batch))
             return s, s.reward
         _, rewards = jax.lax.scan(body, state, jax.random.split(key, steps))
         return rewards.sum()
