@@ -161,25 +161,21 @@ def test_dqn_epsilon_schedule():
     np.testing.assert_allclose(values, [0.5, 0.4, 0.3, 0.2, 0.1, 0.1], rtol=1e-5)
 
 
-def test_dqn_select_respects_mask_and_counts_decisions():
+def test_epsilon_greedy_respects_the_mask():
     state = dqn_init(jax.random.PRNGKey(0), SMALL_DQN, 3, 4)
-    obs = jnp.ones(3)
+    q = dqn.q_values(state.params, jnp.ones(3))
     mask = jnp.array([True, False, True, False])
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
-    select = jax.jit(jax.vmap(lambda k: dqn.select(state, SMALL_DQN, obs, mask, k)))
-    actions, new_states = select(keys)  # epsilon == 1: pure exploration
+    actions = jax.jit(jax.vmap(lambda k: dqn.epsilon_greedy(q, mask, 1.0, k)))(keys)   # pure exploration
     counts = np.bincount(np.asarray(actions), minlength=4)
     assert counts[1] == counts[3] == 0
     assert counts[0] > 850 and counts[2] > 850
-    np.testing.assert_array_equal(new_states.n_decisions, 1)
 
-    greedy_cfg = dqn.DQNConfig(hidden=(8,), eps_start=0.0, eps_end=0.0)
     for mask_ in (mask, ~mask):
-        expected = dqn.masked_argmax(dqn.q_values(state.params, obs), mask_)
-        action, _ = dqn.select(state, greedy_cfg, obs, mask_, keys[0])
-        assert int(action) == int(expected) and bool(mask_[action])
-    action, _ = dqn.select(state, SMALL_DQN, obs, jnp.zeros(4, bool), keys[0])
-    assert int(action) == 0
+        expected = dqn.masked_argmax(q, mask_)
+        for action in (dqn.epsilon_greedy(q, mask_, 0.0, keys[0]), dqn.epsilon_greedy(q, mask_, 1.0, keys[0], False)):
+            assert int(action) == int(expected) and bool(mask_[action])
+    assert int(dqn.epsilon_greedy(q, jnp.zeros(4, bool), 1.0, keys[0])) == 0
 
 
 def test_dqn_learns_contextual_bandit():

@@ -40,6 +40,7 @@ from flax import struct
 from envs_mjx.point_robot import EnvState, PointMazeEnv
 from ldsc_jax import replay
 from ldsc_jax.agents.types import StepInfo
+from ldsc_jax.learners.common import keep_if_no_data, select, weighted_mean
 from ldsc_jax.networks import MLP
 
 METRICS = ("critic_loss", "q_loss", "policy_loss", "termination_loss", "q_mean", "beta_mean", "log_prob")
@@ -191,10 +192,6 @@ def bootstrap_target(reward, done, option, q_next, beta_next, gamma: float) -> j
     return reward + gamma * (1.0 - done) * u
 
 
-def _weighted_mean(weight: jax.Array, x: jax.Array) -> jax.Array:
-    return jnp.sum(weight * x) / jnp.maximum(jnp.sum(weight), 1.0)
-
-
 class OptionCritic:
     """Builds the pure functions of one configuration: `init`, `step`, `update` and the losses."""
 
@@ -279,7 +276,7 @@ class OptionCritic:
         h = self.heads(net_params, batch.next_obs)
         advantage = take_option(h.q, batch.option) - jnp.max(h.q, axis=-1) + self.config.termination_reg
         beta = take_option(h.beta, batch.option)
-        return _weighted_mean(weight, beta * jax.lax.stop_gradient(advantage) * (1.0 - batch.done))
+        return weighted_mean(weight, beta * jax.lax.stop_gradient(advantage) * (1.0 - batch.done))
 
     # --------------------------------------------------------------- update
     def update(self, learner: OCLearner, batch: OCTransition, key: jax.Array,
@@ -297,7 +294,7 @@ class OptionCritic:
 
         def critic_loss_fn(params):
             q = self.q_u(params, batch.obs, batch.option, batch.action)
-            return _weighted_mean(weight, (q - y) ** 2)
+            return weighted_mean(weight, (q - y) ** 2)
 
         critic_loss, grads = jax.value_and_grad(critic_loss_fn)(learner.critic)
         updates, critic_opt = self.tx.update(grads, learner.critic_opt, learner.critic)
@@ -307,13 +304,13 @@ class OptionCritic:
             h = self.heads(params, batch.obs)
             actions, log_prob = sample_action(h.mean, h.log_std, k_pi)    # [B, O, A], [B, O]
             q_u = self._q_u_all(critic, batch.obs, actions)                # [B, O]
-            q_loss = _weighted_mean(weight, jnp.mean((h.q - jax.lax.stop_gradient(q_u)) ** 2, axis=-1))
-            policy_loss = _weighted_mean(weight, take_option(c.entropy * log_prob - q_u, batch.option))
+            q_loss = weighted_mean(weight, jnp.mean((h.q - jax.lax.stop_gradient(q_u)) ** 2, axis=-1))
+            policy_loss = weighted_mean(weight, take_option(c.entropy * log_prob - q_u, batch.option))
             termination_loss = self.termination_loss(params, batch, weight)
             aux = dict(q_loss=q_loss, policy_loss=policy_loss, termination_loss=termination_loss,
-                       q_mean=_weighted_mean(weight, take_option(h.q, batch.option)),
-                       beta_mean=_weighted_mean(weight, take_option(h.beta, batch.option)),
-                       log_prob=_weighted_mean(weight, take_option(log_prob, batch.option)))
+                       q_mean=weighted_mean(weight, take_option(h.q, batch.option)),
+                       beta_mean=weighted_mean(weight, take_option(h.beta, batch.option)),
+                       log_prob=weighted_mean(weight, take_option(log_prob, batch.option)))
             return q_loss + policy_loss + termination_loss, aux
 
         (_, aux), grads = jax.value_and_grad(net_loss_fn, has_aux=True)(learner.net)
@@ -323,9 +320,7 @@ class OptionCritic:
         target_critic = optax.incremental_update(critic, learner.target_critic, c.tau)
         new = OCLearner(net=net, critic=critic, target_critic=target_critic, net_opt=net_opt,
                         critic_opt=critic_opt, n_updates=learner.n_updates + 1)
-        has_data = jnp.sum(weight) > 0
-        new = jax.tree.map(lambda a, b: jnp.where(has_data, a, b), new, learner)
-        return new, dict(critic_loss=critic_loss, **aux)
+        return keep_if_no_data(weight, new, learner), dict(critic_loss=critic_loss, **aux)
 
     # ----------------------------------------------------------------- step
     def step(self, state: OCState, learn: bool = True, explore: bool = True) -> tuple[OCState, StepInfo]:
@@ -352,7 +347,7 @@ class OptionCritic:
             action, _ = sample_action(h.mean[o], h.log_std[o], k_act)
         else:
             action = jnp.tanh(h.mean[o])
-        env_next = env.step(state.env, action)
+        env_next, env_after = env.auto_reset_step(state.env, action, k_reset)
 
         learner, buf, metrics = state.learner, state.replay, state.metrics
         if learn:
@@ -361,7 +356,7 @@ class OptionCritic:
             batch, w = replay.sample(buf, k_sample, c.batch_size)
             ready = replay.can_sample(buf, c.batch_size)
             learner, new_metrics = self.update(learner, batch, k_update, w * ready)
-            metrics = jax.tree.map(lambda a, b: jnp.where(ready, a, b), new_metrics, metrics)
+            metrics = select(ready, new_metrics, metrics)
 
         ep_return = state.ep_return + env_next.reward
         ep_execs = state.ep_option_execs + start
@@ -369,10 +364,7 @@ class OptionCritic:
         info = StepInfo(episode_done=done, episode_return=ep_return, success=env_next.terminated, task=jnp.int32(0),
                         episode_steps=env_next.steps, subgoals_reached=jnp.sum(env_next.achieved),
                         options_in_use=jnp.int32(self.O), option_executions=ep_execs,
-                        subgoal=jnp.int32(0), option=o, xy=env_next.obs[:2])
-
-        fresh_env = env.reset(k_reset)
-        env_after = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh_env, env_next)
+                        subgoal=jnp.int32(0), option=o, xy=env.xy(env_next.obs))
         new_state = state.replace(
             env=env_after, learner=learner, replay=buf, option=jnp.where(done, -1, o).astype(jnp.int32),
             ep_return=jnp.where(done, 0.0, ep_return), ep_option_execs=jnp.where(done, 0, ep_execs).astype(jnp.int32),

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from ldsc_jax.learners.common import keep_if_no_data, weighted_mean
 from ldsc_jax.learners.types import Transition
 from ldsc_jax.networks import ACTOR_NORMS, Actor, Critic, mlp_layer_sizes, mlp_norm
 
@@ -76,10 +77,6 @@ def _optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, optax
         optax.add_decayed_weights(config.critic_weight_decay), optax.adam(config.critic_lr)
     )
     return actor_tx, critic_tx
-
-
-def _weighted_mean(weight: jax.Array, x: jax.Array) -> jax.Array:
-    return jnp.sum(weight * x) / jnp.maximum(jnp.sum(weight), 1.0)
 
 
 def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) -> DDPGState:
@@ -186,7 +183,7 @@ def update(
 
     def critic_loss_fn(params):
         q = critic.apply(params, batch.obs, batch.action)
-        return _weighted_mean(weight, (q - y) ** 2), q
+        return weighted_mean(weight, (q - y) ** 2), q
 
     (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
     updates, critic_opt_state = critic_tx.update(grads, state.critic_opt_state, state.critic_params)
@@ -197,7 +194,7 @@ def update(
         mu = jnp.tanh(z)
         q_pi = critic.apply(critic_params, batch.obs, mu)
         penalty = config.action_l2 * jnp.mean(mu ** 2, axis=-1) + config.preact_l2 * jnp.mean(z ** 2, axis=-1)
-        return _weighted_mean(weight, penalty - q_pi), variables
+        return weighted_mean(weight, penalty - q_pi), variables
 
     (actor_loss, variables), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params["params"])
     updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params["params"])
@@ -217,11 +214,5 @@ def update(
         critic_opt_state=critic_opt_state,
         n_updates=state.n_updates + 1,
     )
-    has_data = jnp.sum(weight) > 0
-    new_state = jax.tree.map(lambda new, old: jnp.where(has_data, new, old), new_state, state)
-    metrics = {
-        "critic_loss": critic_loss,
-        "actor_loss": actor_loss,
-        "q_mean": _weighted_mean(weight, q),
-    }
-    return new_state, metrics
+    metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": weighted_mean(weight, q)}
+    return keep_if_no_data(weight, new_state, state), metrics

@@ -8,13 +8,15 @@ bootstrap term of the target is 0.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
+from ldsc_jax import replay
+from ldsc_jax.learners.common import keep_if_no_data, weighted_mean
 from ldsc_jax.learners.types import SMDPTransition
 from ldsc_jax.networks import QNetwork, mlp_layer_sizes
 
@@ -42,7 +44,7 @@ class DQNState:
     params: dict
     target_params: dict
     opt_state: optax.OptState
-    n_decisions: jax.Array  # int32, number of `select` calls so far
+    n_decisions: jax.Array  # int32, decisions taken so far (counted by the caller; drives `epsilon`)
     n_updates: jax.Array  # int32
 
 
@@ -83,20 +85,16 @@ def epsilon(state: DQNState, config: DQNConfig) -> jax.Array:
     return jnp.maximum(decayed, config.eps_end)
 
 
-def select(
-    state: DQNState, config: DQNConfig, obs: jax.Array, mask: jax.Array, key: jax.Array
-) -> tuple[jax.Array, DQNState]:
-    """Epsilon-greedy option for a single obs [obs_size] and mask [n_actions].
-
-    Exploration samples uniformly among feasible options only. Increments `n_decisions`.
-    """
+def epsilon_greedy(q: jax.Array, mask: jax.Array, eps: jax.Array, key: jax.Array, explore: bool = True) -> jax.Array:
+    """argmax of q [n_actions] over `mask`; with probability eps (when exploring) a uniform
+    choice among the feasible actions (0 when none is). Callers count the decision
+    (`n_decisions`) when they act on it."""
+    greedy = masked_argmax(q, mask)
+    if not explore:
+        return greedy
     explore_key, action_key = jax.random.split(key)
-    greedy = masked_argmax(q_values(state.params, obs), mask)
-    random = jax.random.categorical(action_key, jnp.where(mask, 0.0, -jnp.inf))
-    random = jnp.where(jnp.any(mask), random, 0).astype(jnp.int32)
-    explore = jax.random.uniform(explore_key) < epsilon(state, config)
-    action = jnp.where(explore, random, greedy)
-    return action, state.replace(n_decisions=state.n_decisions + 1)
+    random = jax.random.categorical(action_key, jnp.where(mask, 0.0, -jnp.inf)).astype(jnp.int32)
+    return jnp.where(jax.random.uniform(explore_key) < eps, jnp.where(jnp.any(mask), random, 0), greedy)
 
 
 def td_target(params, target_params, batch: SMDPTransition) -> jax.Array:
@@ -129,7 +127,7 @@ def update(
         q = q_values(params, batch.obs)
         q_taken = jnp.take_along_axis(q, batch.action[..., None], axis=-1)[..., 0]
         loss = optax.losses.huber_loss(q_taken, y, delta=config.huber_delta)
-        return jnp.sum(weight * loss) / jnp.maximum(jnp.sum(weight), 1.0), q_taken
+        return weighted_mean(weight, loss), q_taken
 
     (loss, q_taken), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
     updates, opt_state = _optimizer(config).update(grads, state.opt_state, state.params)
@@ -140,11 +138,16 @@ def update(
         opt_state=opt_state,
         n_updates=state.n_updates + 1,
     )
-    has_data = jnp.sum(weight) > 0
-    new_state = jax.tree.map(lambda new, old: jnp.where(has_data, new, old), new_state, state)
-    metrics = {
-        "loss": loss,
-        "q_mean": jnp.sum(weight * q_taken) / jnp.maximum(jnp.sum(weight), 1.0),
-        "target_mean": jnp.sum(weight * y) / jnp.maximum(jnp.sum(weight), 1.0),
-    }
-    return new_state, metrics
+    metrics = {"loss": loss, "q_mean": weighted_mean(weight, q_taken), "target_mean": weighted_mean(weight, y)}
+    return keep_if_no_data(weight, new_state, state), metrics
+
+
+def replay_update(state: DQNState, config: DQNConfig, buffer: replay.ReplayBuffer, key: jax.Array,
+                  as_transition: Callable[[Any], SMDPTransition] | None = None) -> DQNState:
+    """One `update` on a batch sampled from `buffer` (its rows made `SMDPTransition`s by
+    `as_transition`); no step until the buffer holds a batch."""
+    batch, weight = replay.sample(buffer, key, config.batch_size)
+    if as_transition is not None:
+        batch = as_transition(batch)
+    ready = replay.can_sample(buffer, config.batch_size)
+    return update(state, config, batch, weight * ready)[0]
