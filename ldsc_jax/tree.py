@@ -17,7 +17,7 @@ optional and free-form; every other key is required.
 
 A file may hold several tasks (instructions), each with its own plans; they share one
 node set (so options, which belong to subgoals, are shared by every task), and
-``TreeArrays.task_plans`` keeps each task's own plans for the task-conditioned agent.
+``PlanArrays.task_plans`` keeps each task's own plans for the task-conditioned agent.
 
 A node of the tree is a state of progress: the *set* of predicates achieved so
 far. The root is the empty set. Every prefix of every plan is a node and the
@@ -54,7 +54,8 @@ import numpy as np
 
 FORMAT_VERSION = "ldsc-tree/1"
 TREES_DIR = Path(__file__).resolve().parent / "trees"
-# node_of_mask has 2**S entries; 20 predicates is already a 4 MiB table.
+# The report node table's node_of_mask has 2**S entries; 20 predicates is already a 4 MiB
+# table. Training does not use the node table (see `SubgoalTree.plan_arrays`).
 MAX_ARRAY_SUBGOALS = 20
 
 _TOP_KEYS = ("format", "map", "subgoals", "tasks")
@@ -133,8 +134,15 @@ class Edge(NamedTuple):
     child: int
 
 
+class PlanArrays(NamedTuple):
+    """The plans as the agent uses them (S the number of map predicates; no node table)."""
+
+    task_plans: np.ndarray  # [T, P, S] int32: predicate index of step l of plan p of task t, -1 padding
+    in_tree: np.ndarray  # [S] bool: predicate s is a step of some plan
+
+
 class TreeArrays(NamedTuple):
-    """Fixed-shape arrays for the jitted agent (a NamedTuple, hence a JAX pytree).
+    """The node table as fixed-shape arrays, for reports (a NamedTuple, hence a JAX pytree).
 
     N is the node capacity (``max_nodes`` if padded), S the number of map predicates.
     Padding rows are all False / -1 and have ``node_valid`` False.
@@ -147,7 +155,6 @@ class TreeArrays(NamedTuple):
     is_final: np.ndarray  # [N] bool
     node_valid: np.ndarray  # [N] bool: False on padding rows
     n_nodes: np.ndarray  # [] int32: number of real nodes
-    task_plans: np.ndarray  # [T, P, L] int32: predicate index of step l of plan p of task t, -1 padding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,13 +208,25 @@ class SubgoalTree:
     def parents_of(self, node: int) -> tuple[Edge, ...]:
         return tuple(e for e in self.edges if e.child == node)
 
+    def plan_arrays(self) -> PlanArrays:
+        """Each task's plans as predicate indices, and which predicates the plans use."""
+        names = self.map_subgoals.names
+        n_plans = max(len(t.plans) for t in self.tasks)
+        task_plans = np.full((len(self.tasks), n_plans, len(names)), -1, np.int32)
+        for t, task in enumerate(self.tasks):
+            for p, plan in enumerate(task.plans):
+                task_plans[t, p, :len(plan)] = [names.index(step) for step in plan]
+        in_tree = np.isin(np.arange(len(names)), task_plans)
+        return PlanArrays(task_plans, in_tree)
+
     def to_arrays(self, max_nodes: int | None = None) -> TreeArrays:
-        """Numpy arrays of the tree, padded to ``max_nodes`` rows if given."""
+        """The node table as numpy arrays, padded to ``max_nodes`` rows if given (for reports)."""
         names = self.map_subgoals.names
         n_sub, n = len(names), self.n_nodes
         if n_sub > MAX_ARRAY_SUBGOALS:
-            raise TreeError(self.source, f"map has {n_sub} predicates; node_of_mask supports at most "
-                            f"{MAX_ARRAY_SUBGOALS} (2**S entries)")
+            raise TreeError(self.source, f"map has {n_sub} predicates; the node table (node_of_mask, 2**S "
+                            f"entries) supports at most {MAX_ARRAY_SUBGOALS}. Training does not need it "
+                            "(it uses plan_arrays); only node-table reports are limited")
         cap = n if max_nodes is None else max_nodes
         if cap < n:
             raise TreeError(self.source, f"tree has {n} nodes but max_nodes is {cap}; raise the "
@@ -224,13 +243,8 @@ class SubgoalTree:
         is_final = np.zeros(cap, bool)
         is_final[list(self.final_nodes)] = True
         node_valid = np.arange(cap) < n
-        n_plans = max(len(t.plans) for t in self.tasks)
-        task_plans = np.full((len(self.tasks), n_plans, n_sub), -1, np.int32)
-        for t, task in enumerate(self.tasks):
-            for p, plan in enumerate(task.plans):
-                task_plans[t, p, :len(plan)] = [names.index(step) for step in plan]
         return TreeArrays(node_achieved, child_node >= 0, child_node, node_of_mask,
-                          is_final, node_valid, np.int32(n), task_plans)
+                          is_final, node_valid, np.int32(n))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object this tree was parsed from (phrases as written)."""

@@ -118,7 +118,7 @@ def test_shipped_multi_task_trees():
         map_name = name.split("_tasks")[0]
         tree = load_env_tree(envs_mjx.make(map_name), name)          # a shipped tree by name
         assert len(tree.tasks) == n_tasks
-        plans = tree.to_arrays().task_plans
+        plans = tree.plan_arrays().task_plans
         assert plans.shape[0] == n_tasks and (plans[:, :, 0] >= 0).any(1).all()
 
 

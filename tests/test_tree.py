@@ -165,6 +165,31 @@ def test_padding():
         tree.to_arrays(max_nodes=4)
 
 
+def test_plan_arrays():
+    a = shipped("tunnel").plan_arrays()     # columns: checkpoint, key1, key2, goal
+    assert a.task_plans.dtype == np.int32 and a.task_plans.tolist() == [
+        [[0, 1, 3, -1], [0, 1, 2, 3], [0, 2, 1, 3]]]
+    assert a.in_tree.tolist() == [True] * 4
+    obj = point_maze_obj(["key", "remote", "door"])
+    obj["tasks"].append({"instruction": "two plans", "plans": [["key", "door"], ["key", "remote", "door"]]})
+    ms = MapSubgoals(("key", "remote", "door", "unused"), {"remote": ("key",), "door": ("key",)}, "door")
+    a = parse_tree(obj, ms, "inline").plan_arrays()
+    assert a.task_plans.tolist() == [[[0, 1, 2, -1], [-1, -1, -1, -1]], [[0, 2, -1, -1], [0, 1, 2, -1]]]
+    assert a.in_tree.tolist() == [True, True, True, False]
+
+
+def test_plans_need_no_node_table():
+    """More than MAX_ARRAY_SUBGOALS predicates: the plans work; only the report node table refuses."""
+    names = tuple(f"s{i}" for i in range(25))
+    obj = {"format": FORMAT_VERSION, "map": "many", "subgoals": {},
+           "tasks": [{"instruction": "all", "plans": [list(names)]}]}
+    tree = parse_tree(obj, MapSubgoals(names, {}, "s24"), "inline")
+    a = tree.plan_arrays()
+    assert a.task_plans.tolist() == [[list(range(25))]] and a.in_tree.all()
+    with pytest.raises(TreeError, match="node table.*at most 20.*Training does not need it"):
+        tree.to_arrays()
+
+
 def test_plans_may_use_predicate_names_directly():
     tree = parse_tree(point_maze_obj(["retrieve key (green ball)", "remote", "door"]),
                       MAPS["point_maze"], "inline")

@@ -23,7 +23,7 @@ from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.types import SMDPTransition, Transition
 from ldsc_jax.networks import map_output_layer
-from ldsc_jax.tree import MapSubgoals, SubgoalTree, TreeArrays, load_tree, resolve_tree_path
+from ldsc_jax.tree import MapSubgoals, SubgoalTree, load_tree, resolve_tree_path
 
 
 @struct.dataclass
@@ -138,9 +138,7 @@ class LDSC:
         self.S = env.n_subgoals
         self.O = 1 if config.method == "ddpg" else 1 + config.max_options
         if config.method == "ldsc":
-            arrays: TreeArrays = tree.to_arrays()
-            plans = arrays.task_plans
-            self.tree_subgoals = np.asarray(arrays.children).any(axis=0)
+            plans, self.tree_subgoals = tree.plan_arrays()
             self.tracked = jnp.ones(self.S, bool)
         else:  # one subgoal, the final goal: a single one-step plan
             final = np.eye(self.S, dtype=bool)[env.final_index]
