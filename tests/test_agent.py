@@ -12,10 +12,11 @@ import pytest
 import envs_mjx
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
-from ldsc_jax.agents.ldsc import LDSC, load_env_tree
+from ldsc_jax.agents.ldsc import LDSC, load_env_tree, map_subgoals
 from ldsc_jax.checkpoint import Checkpoints
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.train import make_train
+from ldsc_jax.tree import FORMAT_VERSION, parse_tree
 
 DATA = Path(__file__).parent / "data"
 TINY = dict(map=str(DATA / "tiny_room.toml"), tree=str(DATA / "tiny_room_tree.json"))
@@ -71,6 +72,23 @@ def test_each_task_follows_its_own_plans_and_detours_are_allowed():
     pos = agent.advance_plans(agent._fresh_control(jnp.zeros(agent.obs_size), 1).plan_pos,
                               jnp.array([False, True]), 1)        # task 1, goal before the key: broken
     assert np.asarray(pos)[0] == -1
+
+
+def test_more_subgoals_than_the_node_table_allows():
+    """Training needs only the plans: a 21-subgoal map builds and traces a step."""
+    n = 21
+    objects = "".join(f"[objects.s{i}]\npos = [{i % 7}.0, {i // 7}.0]\n" + ("final = true\n" if i == n - 1 else "")
+                      for i in range(n))
+    layout = ('cell_size = 1.0\norigin = [-1.0, -1.0]\nlayout = """\n#########\n#.......#\n#.......#\n'
+              '#S......#\n#########\n"""\n[[start]]\ncell = "S"\n' + objects)
+    env = envs_mjx.PointMazeEnv(envs_mjx.parse_layout(layout, "many.toml"))
+    plan = [f"s{i}" for i in range(n)]
+    tree = parse_tree({"format": FORMAT_VERSION, "map": env.name, "subgoals": {},
+                       "tasks": [{"instruction": "all", "plans": [plan]}]}, map_subgoals(env))
+    agent = LDSC(LDSCConfig(map="many"), env, tree)
+    assert agent.plans.shape == (1, 1, n) and agent.tree_subgoals.all()
+    state, info = jax.eval_shape(agent.step, jax.eval_shape(agent.init, jax.random.PRNGKey(0)))
+    assert state.options.trained.shape == (n, agent.O)
 
 
 def test_dsc_on_a_one_subgoal_map_is_ldsc_on_its_one_plan_tree():
@@ -260,7 +278,7 @@ def test_a_new_option_learns_from_the_replay_rows_in_its_initiation_set(tiny_age
     assert not bool(filled.options.needs_fill.any())
     buf = filled.replay
     clf = jax.tree.map(lambda x: x[0, 1], filled.options.classifier)
-    inside = np.asarray(classifiers.predict(clf, buf.data.obs[:, :2])) & (np.arange(buf.capacity) < int(buf.size))
+    inside = np.asarray(classifiers.predict(clf, agent.env.xy(buf.data.obs))) & (np.arange(buf.capacity) < int(buf.size))
     numbers = np.asarray(replay_numbers(buf))
     count = int(filled.option_data.count[0, 1])
     assert count == inside.sum() > 0
@@ -269,7 +287,7 @@ def test_a_new_option_learns_from_the_replay_rows_in_its_initiation_set(tiny_age
     batch, valid = agent._learner_batch(filled.option_data, buf, jnp.int32(0), jnp.int32(1), jax.random.PRNGKey(3))
     if count >= agent.ddpg_config.batch_size:
         assert np.asarray(valid).all()
-        assert np.asarray(classifiers.predict(clf, batch.obs[:, :2])).all()
+        assert np.asarray(classifiers.predict(clf, agent.env.xy(batch.obs))).all()
 
 
 def test_a_new_option_takes_its_first_steps_on_its_own_data(tiny_agent):

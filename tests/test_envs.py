@@ -227,6 +227,38 @@ def test_resets_vary_with_key_and_repeat_with_same_key():
     np.testing.assert_array_equal(a["xy"], b["xy"])
 
 
+def test_auto_reset_step_keeps_the_terminal_observation():
+    env = envs_mjx.make("u_maze", time_limit=3)
+    state, key = env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1)
+    step = jax.jit(env.auto_reset_step)
+    action = jnp.array([0.5, 0.1])
+    for t in range(3):
+        outcome, start = step(state, action, key)
+        expected = env.step(state, action)
+        np.testing.assert_array_equal(outcome.obs, expected.obs)
+        assert bool(outcome.done) == (t == 2)
+        after = env.reset(key) if t == 2 else expected
+        jax.tree.map(np.testing.assert_array_equal, start, after)
+        state = start
+    assert int(state.steps) == 0
+
+
+def test_observation_accessors():
+    env = get_env("point_maze")
+    state = env.reset(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(env.xy(state.obs), state.data.qpos[:2])
+    np.testing.assert_array_equal(env.flags(state.obs), state.achieved)
+    # At rest with heading 0, the observation is the one `observation_at` builds.
+    flags = jnp.array([True, False, True])
+    data = state.data.replace(qpos=state.data.qpos.at[2].set(0.0), qvel=jnp.zeros(3))
+    obs = env.observe(data, flags)
+    np.testing.assert_array_equal(env.observation_at(data.qpos[:2], flags), obs)
+    grid = env.observation_at(jnp.zeros((4, 5, 2)), flags)
+    assert grid.shape == (4, 5, env.observation_size)
+    np.testing.assert_array_equal(env.flags(grid), np.broadcast_to(flags, (4, 5, 3)))
+    np.testing.assert_array_equal(env.xy(grid), 0.0)
+
+
 BAD_LAYOUTS = {
     "not toml": ('cell_size = = 4', "not valid TOML"),
     "ragged": ('layout = """\n#####\n#S.#\n#####\n"""\n[[start]]\ncell="S"\n[objects.g]\npos=[1,1]\nfinal=true\n',

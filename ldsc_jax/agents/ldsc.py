@@ -21,6 +21,7 @@ from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
+from ldsc_jax.learners.common import select
 from ldsc_jax.learners.types import SMDPTransition, Transition
 from ldsc_jax.networks import map_output_layer
 from ldsc_jax.tree import MapSubgoals, SubgoalTree, load_tree, resolve_tree_path
@@ -74,6 +75,43 @@ class Control:
 
 
 @struct.dataclass
+class StepContext:
+    """What the phases of `LDSC.step` pass each other: one env transition and where it leaves the options."""
+
+    control: Control      # the active subgoal and option (chosen this step if needed) and their returns so far
+    obs: jax.Array        # observation the step started from
+    flags: jax.Array      # [S] subgoals achieved there
+    init: jax.Array       # [S, O] initiation predicates there
+    action: jax.Array
+    env_next: EnvState    # the step's outcome: its obs is the next observation, even at an episode end
+    env_after: EnvState   # where the next step starts: a fresh episode where this one ended
+    next_init: jax.Array  # [S, O] initiation predicates at the next observation
+    next_term: jax.Array  # [S, O] termination predicates there
+    reached: jax.Array    # the option reached its termination set
+    timed_out: jax.Array
+    opt_end: jax.Array    # the option's execution ended
+    sg_end: jax.Array     # the subgoal ended: a tracked subgoal was achieved or the episode ended
+    success: jax.Array    # the episode ended by completing the task (on one of its plans when following them)
+
+    @property
+    def g(self) -> jax.Array:
+        return self.control.subgoal
+
+    @property
+    def o(self) -> jax.Array:
+        return self.control.option
+
+    @property
+    def next_flags(self) -> jax.Array:
+        return self.env_next.achieved
+
+    @property
+    def g_done(self) -> jax.Array:
+        """The active subgoal holds at the next observation."""
+        return self.env_next.achieved[self.control.subgoal]
+
+
+@struct.dataclass
 class LDSCState:
     """The whole training state of one seed (everything a checkpoint needs)."""
 
@@ -102,21 +140,6 @@ def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
 def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
     """The subgoal tree for `env`: a file, a shipped tree's name, or (None) the map's shipped tree."""
     return load_tree(resolve_tree_path(path, env.name), map_subgoals(env), expected_map=env.name)
-
-
-def epsilon_greedy(q: jax.Array, mask: jax.Array, eps: jax.Array, key: jax.Array, explore: bool) -> jax.Array:
-    """argmax of q over `mask`; with probability eps (when exploring) a uniform feasible choice."""
-    greedy = dqn.masked_argmax(q, mask)
-    if not explore:
-        return greedy
-    k_e, k_c = jax.random.split(key)
-    rand = jax.random.categorical(k_c, jnp.where(mask, 0.0, -jnp.inf)).astype(jnp.int32)
-    return jnp.where(jax.random.uniform(k_e) < eps, jnp.where(mask.any(), rand, 0), greedy)
-
-
-def _select(pred: jax.Array, new, old):
-    """`new` where the scalar `pred` holds, else `old` (leafwise)."""
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
 
 
 class LDSC:
@@ -258,63 +281,77 @@ class LDSC:
 
     # ----------------------------------------------------------------- step
     def step(self, state: LDSCState, learn: bool = True, explore: bool = True) -> tuple[LDSCState, StepInfo]:
-        """One env step of one seed: decide (if needed), act, learn, and bookkeep."""
-        c, env, S = self.config, self.env, self.S
-        ctl, table = state.control, state.options
+        """One env step of one seed: choose a subgoal and an option (if needed), act, learn, and bookkeep."""
         key, k_sg, k_opt, k_act, k_ddpg, k_odqn, k_sdqn, k_reset, k_task = jax.random.split(state.key, 9)
-        obs, xy, flags = state.env.obs, state.env.obs[:2], state.env.achieved
-        task = ctl.task
-
-        # Subgoal level: choose among the tree node's children when no subgoal is active.
-        need_sg = ctl.subgoal < 0
-        sg_mask = self.subgoal_mask(ctl.plan_pos, flags, task)
-        g_new = epsilon_greedy(dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, task)), sg_mask,
-                               dqn.epsilon(state.subgoal_dqn, self.subgoal_dqn_config), k_sg, explore)
-        g = jnp.where(need_sg, g_new, ctl.subgoal)
-        subgoal_dqn = state.subgoal_dqn.replace(n_decisions=state.subgoal_dqn.n_decisions + need_sg)
+        state, control = self._choose_subgoal(state, k_sg, learn, explore)
+        state, control, init = self._choose_option(state, control, k_opt, explore)
+        state, ctx = self._act(state, control, init, k_act, k_reset, explore)
         if learn:
-            table = opt.record_subgoal_start(table, g, xy, need_sg)
-        sg_obs = jnp.where(need_sg, obs, ctl.sg_obs)
-        sg_return = jnp.where(need_sg, 0.0, ctl.sg_return)
-        sg_steps = jnp.where(need_sg, 0, ctl.sg_steps)
+            state = self._learn(state, ctx, k_ddpg, k_odqn, k_sdqn)
+        return self._bookkeep(state, ctx, k_task, key)
 
-        # Option level: choose among the subgoal's available options (eq. 7-8).
-        init = opt.in_initiation(table, xy)
-        term = opt.termination(init, flags)
-        need_opt = need_sg | (ctl.option < 0)
-        avail = opt.available(table, init, term, g)
-        o_new = epsilon_greedy(self.option_values(state.option_dqn.params, obs, g), avail,
-                               dqn.epsilon(state.option_dqn, self.option_dqn_config), k_opt, explore)
-        o = jnp.where(need_opt, o_new, ctl.option)
-        option_dqn = state.option_dqn.replace(n_decisions=state.option_dqn.n_decisions + need_opt)
-        opt_obs = jnp.where(need_opt, obs, ctl.opt_obs)
-        opt_return = jnp.where(need_opt, 0.0, ctl.opt_return)
-        opt_steps = jnp.where(need_opt, 0, ctl.opt_steps)
+    def _choose_subgoal(self, state: LDSCState, key, learn: bool, explore: bool) -> tuple[LDSCState, Control]:
+        """Subgoal level: with no active subgoal, choose among the next steps of the task's plans (eq. 5-6)."""
+        ctl, obs, flags = state.control, state.env.obs, state.env.achieved
+        need = ctl.subgoal < 0
+        mask = self.subgoal_mask(ctl.plan_pos, flags, ctl.task)
+        q = dqn.q_values(state.subgoal_dqn.params, self.subgoal_input(obs, ctl.task))
+        chosen = dqn.epsilon_greedy(q, mask, dqn.epsilon(state.subgoal_dqn, self.subgoal_dqn_config), key, explore)
+        g = jnp.where(need, chosen, ctl.subgoal)
+        subgoal_dqn = state.subgoal_dqn.replace(n_decisions=state.subgoal_dqn.n_decisions + need)
+        options = opt.record_subgoal_start(state.options, g, self.env.xy(obs), need) if learn else state.options
+        control = ctl.replace(subgoal=g, option=jnp.where(need, -1, ctl.option),
+                              sg_obs=jnp.where(need, obs, ctl.sg_obs), sg_return=jnp.where(need, 0.0, ctl.sg_return),
+                              sg_steps=jnp.where(need, 0, ctl.sg_steps))
+        return state.replace(subgoal_dqn=subgoal_dqn, options=options), control
 
-        # Action level: the option's DDPG policy (OU noise while training).
+    def _choose_option(self, state: LDSCState, ctl: Control, key, explore: bool) -> tuple[LDSCState, Control, jax.Array]:
+        """Option level: with no running option, choose among the subgoal's available options
+        (eq. 7-8). Also returns the initiation predicates [S, O] here."""
+        obs, g = state.env.obs, ctl.subgoal
+        init = opt.in_initiation(state.options, self.env.xy(obs))
+        avail = opt.available(state.options, init, opt.termination(init, state.env.achieved), g)
+        need = ctl.option < 0
+        q = self.option_values(state.option_dqn.params, obs, g)
+        chosen = dqn.epsilon_greedy(q, avail, dqn.epsilon(state.option_dqn, self.option_dqn_config), key, explore)
+        o = jnp.where(need, chosen, ctl.option)
+        option_dqn = state.option_dqn.replace(n_decisions=state.option_dqn.n_decisions + need)
+        control = ctl.replace(option=o, opt_obs=jnp.where(need, obs, ctl.opt_obs),
+                              opt_return=jnp.where(need, 0.0, ctl.opt_return), opt_steps=jnp.where(need, 0, ctl.opt_steps))
+        return state.replace(option_dqn=option_dqn), control, init
+
+    def _act(self, state: LDSCState, ctl: Control, init, k_act, k_reset, explore: bool) -> tuple[LDSCState, StepContext]:
+        """Action level: the option's DDPG policy acts (OU noise while training); the env steps
+        (a fresh episode where it ends) and the step's outcome is taken stock of."""
+        g, o = ctl.subgoal, ctl.option
         learner = jax.tree.map(lambda x: x[g, o], state.learners)
         decay = jnp.where(o == 0, self.ddpg_config.eps_decay, self.ddpg_config.eps_decay_option)
-        action, acted = ddpg.act(learner, self.ddpg_config, obs, k_act, explore, decay)
+        action, acted = ddpg.act(learner, self.ddpg_config, state.env.obs, k_act, explore, decay)
         epsilon = state.learners.epsilon.at[g, o].set(acted.epsilon)
-        if c.global_noise_every_step and explore:
+        if self.config.global_noise_every_step and explore:
             # DSC decays the global solver's epsilon on every step another option of it runs.
             global_eps = ddpg.decayed_epsilon(epsilon[g, 0], self.ddpg_config, self.ddpg_config.eps_decay)
             epsilon = epsilon.at[g, 0].set(jnp.where(o == 0, epsilon[g, 0], global_eps))
         learners = state.learners.replace(ou_noise=state.learners.ou_noise.at[g, o].set(acted.ou_noise),
                                           epsilon=epsilon)
+        env_next, env_after = self.env.auto_reset_step(state.env, action, k_reset)
+        ctx = self._outcome(state, ctl, init, action, env_next, env_after)
+        return state.replace(learners=learners), ctx
 
-        env_next = env.step(state.env, action)
-        next_obs, next_xy, next_flags = env_next.obs, env_next.obs[:2], env_next.achieved
-        window_xy = ctl.window_xy.at[ctl.window_n % c.positive_window].set(next_xy)
-        window_n = ctl.window_n + 1
-
+    def _outcome(self, state: LDSCState, ctl: Control, init, action, env_next: EnvState,
+                 env_after: EnvState) -> StepContext:
+        """The step's context: whether the option and the subgoal ended, the plans' progress, and
+        the running returns, execution rows and position window with this step added."""
+        c, env = self.config, self.env
+        obs, flags, g, o, task = state.env.obs, state.env.achieved, ctl.subgoal, ctl.option, ctl.task
+        next_xy, next_flags = env.xy(env_next.obs), env_next.achieved
         g_done = next_flags[g]
         progressed = jnp.any((next_flags != flags) & self.tracked)
-        next_init = opt.in_initiation(table, next_xy)
+        next_init = opt.in_initiation(state.options, next_xy)
         next_term = opt.termination(next_init, next_flags)
         reached = next_term[g, o]
         limit = jnp.where(o == 0, c.global_option_steps, c.option_timeout)
-        timed_out = (opt_steps + 1 >= limit) & ~reached
+        timed_out = (ctl.opt_steps + 1 >= limit) & ~reached
         opt_end = reached | timed_out | progressed | env_next.done
         sg_end = progressed | env_next.done
 
@@ -326,78 +363,75 @@ class LDSC:
             task_reward = jnp.where(env_next.terminated & ~completed, self.off_plan_reward, task_reward)
 
         # The execution so far: one row per step, for the intra-option transitions at its end.
-        gamma = c.gamma
+        gamma, opt_steps, sg_steps = c.gamma, ctl.opt_steps, ctl.sg_steps + 1
         option_reward = jnp.where(g_done, 0.0, -1.0)
-        exec_obs = ctl.exec_obs.at[opt_steps].set(obs)
-        exec_reward = ctl.exec_reward.at[opt_steps].set(option_reward)
-        exec_in_init = ctl.exec_in_init.at[opt_steps].set(init[g, o])
-        opt_return = opt_return + gamma ** opt_steps.astype(jnp.float32) * option_reward
-        opt_steps = opt_steps + 1
-        sg_steps = sg_steps + 1
-        sg_return = sg_return + gamma ** (sg_steps - 1).astype(jnp.float32) * task_reward
+        control = ctl.replace(
+            exec_obs=ctl.exec_obs.at[opt_steps].set(obs), exec_reward=ctl.exec_reward.at[opt_steps].set(option_reward),
+            exec_in_init=ctl.exec_in_init.at[opt_steps].set(init[g, o]),
+            opt_return=ctl.opt_return + gamma ** opt_steps.astype(jnp.float32) * option_reward,
+            opt_steps=opt_steps + 1, sg_steps=sg_steps,
+            sg_return=ctl.sg_return + gamma ** (sg_steps - 1).astype(jnp.float32) * task_reward,
+            window_xy=ctl.window_xy.at[ctl.window_n % c.positive_window].set(next_xy), window_n=ctl.window_n + 1,
+            plan_pos=plan_pos)
+        return StepContext(control=control, obs=obs, flags=flags, init=init, action=action, env_next=env_next,
+                           env_after=env_after, next_init=next_init, next_term=next_term, reached=reached,
+                           timed_out=timed_out, opt_end=opt_end, sg_end=sg_end, success=success)
 
-        if learn:
-            # Shared replay of env transitions; every option relabels it with its own reward and
-            # learns from the rows that started in its initiation set (or while it ran).
-            insertion = state.replay.added
-            buf = replay.add(state.replay, EnvTransition(obs, action, next_obs))
-            running = jax.nn.one_hot(g, S, dtype=bool)[:, None] & jax.nn.one_hot(o, self.O, dtype=bool)[None, :]
-            members = (init | running).at[:, 0].set(False)
-            option_data = opt.record_data(state.option_data, members, insertion)
-            learners = self._update_learners(learners, option_data, table, buf, g, o, init, k_ddpg)
+    def _learn(self, state: LDSCState, ctx: StepContext, k_ddpg, k_odqn, k_sdqn) -> LDSCState:
+        """Every level learns from the step: the options' DDPG learners, the option DQN, the
+        subgoal DQN, and the classifiers' examples."""
+        S, O, g, o, ctl = self.S, self.O, ctx.g, ctx.o, ctx.control
+        # Shared replay of env transitions; every option relabels it with its own reward and
+        # learns from the rows that started in its initiation set (or while it ran).
+        insertion = state.replay.added
+        buf = replay.add(state.replay, EnvTransition(ctx.obs, ctx.action, ctx.env_next.obs))
+        running = jax.nn.one_hot(g, S, dtype=bool)[:, None] & jax.nn.one_hot(o, O, dtype=bool)[None, :]
+        members = (ctx.init | running).at[:, 0].set(False)
+        option_data = opt.record_data(state.option_data, members, insertion)
+        learners = self._update_learners(state.learners, option_data, state.options, buf, g, o, ctx.init, k_ddpg)
 
-            # Option DQN (eq. 10): at the end of an execution, an SMDP transition from its start or,
-            # intra-option (DSC), from every step of it that started in the initiation set.
-            opt_terminal = g_done | env_next.terminated
-            next_avail = opt.available(table, next_init, next_term, g)
-            option_replay = replay.add_many(state.option_replay, *self._execution_transitions(
-                exec_obs, exec_reward, exec_in_init, opt_steps, g, o, next_obs, next_avail, opt_terminal, opt_end))
-            option_dqn = self._update_option_dqn(option_dqn, option_replay, k_odqn)
+        # Option DQN (eq. 10): at the end of an execution, an SMDP transition from its start or,
+        # intra-option (DSC), from every step of it that started in the initiation set.
+        next_avail = opt.available(state.options, ctx.next_init, ctx.next_term, g)
+        option_replay = replay.add_many(state.option_replay, *self._execution_transitions(
+            ctl.exec_obs, ctl.exec_reward, ctl.exec_in_init, ctl.opt_steps, g, o, ctx.env_next.obs, next_avail,
+            ctx.g_done | ctx.env_next.terminated, ctx.opt_end))
+        option_dqn = dqn.replay_update(state.option_dqn, self.option_dqn_config, option_replay, k_odqn,
+                                       self._option_dqn_transitions)
 
-            # Subgoal DQN: an SMDP transition whenever the node of the tree changes or the episode ends (eq. 6).
-            sg_tr = SMDPTransition(obs=self.subgoal_input(sg_obs, task), action=g, reward=sg_return,
-                                   discount=jnp.where(env_next.terminated, 0.0, gamma ** sg_steps.astype(jnp.float32)),
-                                   next_obs=self.subgoal_input(next_obs, task),
-                                   next_mask=self.subgoal_mask(plan_pos, next_flags, task))
-            subgoal_replay = replay.add(state.subgoal_replay, sg_tr, sg_end)
-            batch, w = replay.sample(subgoal_replay, k_sdqn, self.subgoal_dqn_config.batch_size)
-            ready = replay.can_sample(subgoal_replay, self.subgoal_dqn_config.batch_size)
-            subgoal_dqn, _ = dqn.update(subgoal_dqn, self.subgoal_dqn_config, batch, w * ready)
+        # Subgoal DQN: an SMDP transition whenever the node of the tree changes or the episode ends (eq. 6).
+        subgoal_replay = replay.add(state.subgoal_replay, self._subgoal_transition(ctx), ctx.sg_end)
+        subgoal_dqn = dqn.replay_update(state.subgoal_dqn, self.subgoal_dqn_config, subgoal_replay, k_sdqn)
 
-            table = self._collect_examples(table, ctl, g, o, xy, next_xy, window_xy, window_n, init, next_init,
-                                           g_done & ~flags[g], reached, timed_out, opt_end, opt_obs)
-        else:
-            buf, option_replay, subgoal_replay = state.replay, state.option_replay, state.subgoal_replay
-            option_data = state.option_data
+        return state.replace(learners=learners, option_data=option_data, option_dqn=option_dqn,
+                             subgoal_dqn=subgoal_dqn, replay=buf, option_replay=option_replay,
+                             subgoal_replay=subgoal_replay, options=self._collect_examples(state.options, ctx))
 
+    def _bookkeep(self, state: LDSCState, ctx: StepContext, k_task, key) -> tuple[LDSCState, StepInfo]:
+        """The step's info; the task schedule; at an episode end a fresh control state (and
+        task), cleared hit latches and (optionally) OU noise."""
+        ctl, env_next, task, done = ctx.control, ctx.env_next, ctx.control.task, ctx.env_next.done
         ep_return = ctl.ep_return + env_next.reward
-        ep_execs = ctl.ep_option_execs + opt_end
-        done = env_next.done
-        info = StepInfo(episode_done=done, episode_return=ep_return, success=success,
-                        episode_steps=env_next.steps, subgoals_reached=jnp.sum(next_flags),
+        ep_execs = ctl.ep_option_execs + ctx.opt_end
+        table, learners = state.options, state.learners
+        info = StepInfo(episode_done=done, episode_return=ep_return, success=ctx.success,
+                        episode_steps=env_next.steps, subgoals_reached=jnp.sum(ctx.next_flags),
                         options_in_use=jnp.sum(table.trained[:, 1:]), option_executions=ep_execs,
-                        subgoal=g, option=o, xy=next_xy, task=task)
+                        subgoal=ctx.g, option=ctx.o, xy=self.env.xy(env_next.obs), task=task)
 
         # Task schedule: per-task success averages, the curriculum stage, the next episode's task.
         ema = state.task_success_ema
-        ema = ema.at[task].add(jnp.where(done, 0.1 * (success - ema[task]), 0.0))
+        ema = ema.at[task].add(jnp.where(done, 0.1 * (ctx.success - ema[task]), 0.0))
         stage = self.curriculum_stage(ema, state.task_stage)
         next_task = self.draw_task(k_task, state.episodes + 1, stage)
 
-        # Episode end: reset the env and the control state; clear the per-episode hit latches.
-        env_after = _select(done, env.reset(k_reset), env_next)
-        cont = Control(subgoal=jnp.where(sg_end, -1, g), option=jnp.where(opt_end, -1, o), sg_obs=sg_obs,
-                       sg_return=sg_return, sg_steps=sg_steps, opt_obs=opt_obs, opt_return=opt_return,
-                       opt_steps=opt_steps, exec_obs=exec_obs, exec_reward=exec_reward, exec_in_init=exec_in_init,
-                       window_xy=window_xy, window_n=window_n, ep_return=ep_return,
-                       ep_option_execs=ep_execs, task=task, plan_pos=plan_pos)
-        control = _select(done, self._fresh_control(env_after.obs, next_task), cont)
+        cont = ctl.replace(subgoal=jnp.where(ctx.sg_end, -1, ctx.g), option=jnp.where(ctx.opt_end, -1, ctx.o),
+                           ep_return=ep_return, ep_option_execs=ep_execs)
+        control = select(done, self._fresh_control(ctx.env_after.obs, next_task), cont)
         table = table.replace(hit_latch=table.hit_latch & ~done)
         if self.ddpg_config.ou_reset:
             learners = learners.replace(ou_noise=jnp.where(done, 0.0, learners.ou_noise))
-        new_state = state.replace(env=env_after, control=control, learners=learners, option_data=option_data,
-                                  option_dqn=option_dqn, subgoal_dqn=subgoal_dqn, replay=buf,
-                                  option_replay=option_replay, subgoal_replay=subgoal_replay, options=table, key=key,
+        new_state = state.replace(env=ctx.env_after, control=control, learners=learners, options=table, key=key,
                                   env_steps=state.env_steps + 1, episodes=state.episodes + done,
                                   task_success_ema=ema, task_stage=stage)
         return new_state, info
@@ -424,16 +458,23 @@ class LDSC:
         keep = exec_in_init if self.config.intra_option else i == 0
         return rows, end & inside & keep
 
-    def _update_option_dqn(self, option_dqn: dqn.DQNState, option_replay, key) -> dqn.DQNState:
-        """One double-DQN step on a replayed batch, the bootstrap masked to the feasible options."""
-        cfg, S, O = self.option_dqn_config, self.S, self.O
-        batch, w = replay.sample(option_replay, key, cfg.batch_size)
+    def _option_dqn_transitions(self, batch: OptionTransition) -> SMDPTransition:
+        """Option replay rows as the option DQN's transitions (outputs g * O + o), the bootstrap
+        masked to the subgoal's feasible options."""
+        S, O = self.S, self.O
         mask = (jnp.arange(S)[None, :, None] == batch.subgoal[:, None, None]) & batch.next_avail[:, None, :]
-        tr = SMDPTransition(obs=self.option_input(batch.obs, batch.subgoal), action=batch.subgoal * O + batch.option,
-                            reward=batch.reward, discount=batch.discount,
-                            next_obs=self.option_input(batch.next_obs, batch.subgoal), next_mask=mask.reshape(-1, S * O))
-        ready = replay.can_sample(option_replay, cfg.batch_size)
-        return dqn.update(option_dqn, cfg, tr, w * ready)[0]
+        return SMDPTransition(obs=self.option_input(batch.obs, batch.subgoal), action=batch.subgoal * O + batch.option,
+                              reward=batch.reward, discount=batch.discount,
+                              next_obs=self.option_input(batch.next_obs, batch.subgoal),
+                              next_mask=mask.reshape(-1, S * O))
+
+    def _subgoal_transition(self, ctx: StepContext) -> SMDPTransition:
+        """The subgoal DQN's SMDP transition from where the active subgoal was chosen to the next observation."""
+        ctl, env_next = ctx.control, ctx.env_next
+        discount = jnp.where(env_next.terminated, 0.0, self.config.gamma ** ctl.sg_steps.astype(jnp.float32))
+        return SMDPTransition(obs=self.subgoal_input(ctl.sg_obs, ctl.task), action=ctx.g, reward=ctl.sg_return,
+                              discount=discount, next_obs=self.subgoal_input(env_next.obs, ctl.task),
+                              next_mask=self.subgoal_mask(ctl.plan_pos, ctx.next_flags, ctl.task))
 
     def _update_slots(self, g, o, init):
         """(subgoal, slot, weight) [K] of the learners that take a DDPG step this env step."""
@@ -493,10 +534,12 @@ class LDSC:
         batch = jax.tree.map(lambda column: column[jnp.maximum(n, 0) % cap], buf.data)
         return batch, valid.astype(jnp.float32)
 
-    def _collect_examples(self, table, ctl, g, o, xy, next_xy, window_xy, window_n, init, next_init,
-                          g_hit, reached, timed_out, opt_end, opt_obs):
+    def _collect_examples(self, table: opt.OptionTable, ctx: StepContext) -> opt.OptionTable:
         """Classifier examples: gestation hits of the frontier option, and the initiation period."""
         c, W = self.config, self.config.positive_window
+        g, o, init, next_init, ctl = ctx.g, ctx.o, ctx.init, ctx.next_init, ctx.control
+        g_hit = ctx.g_done & ~ctx.flags[g]
+        reached, timed_out, opt_end, opt_obs = ctx.reached, ctx.timed_out, ctx.opt_end, ctl.opt_obs
         # Gestation (DSC): whichever option runs, entering the frontier option's termination
         # region (g itself for slot 1, the previous slot's initiation set for chain slots) makes
         # the last W positions before the hit positives; the option that got there is a trigger.
@@ -505,14 +548,14 @@ class LDSC:
         parent = jnp.maximum(uu - 1, 0)
         entered = jnp.where(uu == 1, g_hit, ~init[g, parent] & next_init[g, parent])
         hit = (u >= 1) & entered & ~table.hit_latch[g, uu] & (table.hits[g, uu] < c.gestation)
-        recent = jnp.arange(W) < jnp.minimum(window_n, W)
+        recent = jnp.arange(W) < jnp.minimum(ctl.window_n, W)
         # Initiation period: a success adds its start and visited positions as positives,
         # a timeout adds its start as a negative.
         in_period = (o >= 1) & table.trained[g, o] & (table.init_execs[g, o] < c.initiation_period) & opt_end
         success = in_period & reached
         failure = in_period & timed_out
         slot = jnp.where(hit, uu, o)
-        pts = jnp.concatenate([window_xy, opt_obs[None, :2]])
+        pts = jnp.concatenate([ctl.window_xy, self.env.xy(opt_obs)[None]])
         positive = jnp.concatenate([jnp.ones(W, bool), ~failure[None]])
         valid = jnp.concatenate([recent & (hit | success), (success | failure)[None]])
         table = opt.add_examples(table, g, slot, pts, positive, valid)
@@ -553,8 +596,7 @@ class LDSC:
         table = state.options
         fitted = opt.fit_all(table, c.classifier)
         refit = table.needs_fit & fitted.fitted
-        clf = jax.tree.map(lambda new, old: jnp.where(refit.reshape(refit.shape + (1,) * (new.ndim - 2)), new, old),
-                           fitted, table.classifier)
+        clf = select(refit, fitted, table.classifier)
         newly = refit & ~table.trained
         trained = table.trained | newly
         frontier_slot = jnp.maximum(table.frontier, 0)
@@ -571,8 +613,7 @@ class LDSC:
         copied = fresh.replace(actor_params=glob.actor_params, critic_params=glob.critic_params,
                                target_actor_params=glob.target_actor_params,
                                target_critic_params=glob.target_critic_params, epsilon=glob.epsilon)
-        sel = lambda new, old: jnp.where(newly.reshape(newly.shape + (1,) * (new.ndim - 2)), new, old)
-        learners = jax.tree.map(sel, copied, state.learners)
+        learners = select(newly, copied, state.learners)
         option_dqn = self._new_option_values(state.option_dqn, table, newly)
         table = table.replace(classifier=clf, trained=trained, frontier=frontier, created=created,
                               needs_fit=jnp.zeros_like(table.needs_fit), needs_fill=table.needs_fill | newly,
