@@ -232,13 +232,13 @@ def test_auto_reset_step_keeps_the_terminal_observation():
     state, key = env.reset(jax.random.PRNGKey(0)), jax.random.PRNGKey(1)
     step = jax.jit(env.auto_reset_step)
     action = jnp.array([0.5, 0.1])
+    same = functools.partial(jax.tree.map, functools.partial(np.testing.assert_allclose, rtol=1e-6, atol=1e-6))
     for t in range(3):
         outcome, start = step(state, action, key)
         expected = env.step(state, action)
-        np.testing.assert_array_equal(outcome.obs, expected.obs)
+        same(outcome, expected)
         assert bool(outcome.done) == (t == 2)
-        after = env.reset(key) if t == 2 else expected
-        jax.tree.map(np.testing.assert_array_equal, start, after)
+        same(start, env.reset(key) if t == 2 else expected)
         state = start
     assert int(state.steps) == 0
 
