@@ -298,7 +298,8 @@ def builtin_tree_path(map_name: str) -> Path:
     path = TREES_DIR / f"{map_name}.json"
     if not path.is_file():
         shipped = sorted(p.stem for p in TREES_DIR.glob("*.json"))
-        raise TreeError(str(path), f"no shipped tree for map {map_name!r}; shipped maps: {shipped}")
+        raise TreeError(str(path), f"no shipped tree for map {map_name!r}; shipped trees: {', '.join(shipped)}; "
+                                   "give one with --tree FILE")
     return path
 
 

@@ -19,6 +19,7 @@ from envs_mjx.point_robot import EnvState, PointMazeEnv
 from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.types import StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.common import select
@@ -159,8 +160,9 @@ class LDSC:
         self.config, self.env, self.tree = config, env, tree
         self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
         self.S = env.n_subgoals
-        self.O = 1 if config.method == "ddpg" else 1 + config.max_options
-        if config.method == "ldsc":
+        self.method = get_method(config.method)
+        self.O = 1 + config.max_options if self.method.learned_options else 1
+        if self.method.uses_tree:
             plans, self.tree_subgoals = tree.plan_arrays()
             self.tracked = jnp.ones(self.S, bool)
         else:  # one subgoal, the final goal: a single one-step plan
@@ -173,7 +175,7 @@ class LDSC:
         self.plans = jnp.asarray(plans)                                   # [T, P, L]
         self.plan_len = jnp.asarray((plans >= 0).sum(-1), jnp.int32)     # [T, P]
         self.plan_members = jnp.asarray((np.arange(self.S) == plans[..., None]).any(-2))   # [T, P, S]
-        self.follow_plan = config.method == "ldsc" and (self.T > 1 if config.follow_plan is None else config.follow_plan)
+        self.follow_plan = self.method.uses_tree and (self.T > 1 if config.follow_plan is None else config.follow_plan)
         self.task_input = self.T if self.T > 1 else 0   # the subgoal DQN's task one-hot (none for one task)
         # Ending the episode off the task's plans is worth as much as never ending it.
         self.off_plan_reward = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
