@@ -1,0 +1,23 @@
+"""The run library: what `python -m experiments.train`, `sweep` and `inspect` call.
+
+    from ldsc_jax.runs import RunSpec, run, load
+    summary = run(LDSCConfig(map="key_room"), RunSpec(seeds=4, episodes=100), Path("runs/kr"))
+    trainer, state, meta = load(Path("runs/kr"))
+
+Modules: `spec` (RunSpec, BadInput), `loop` (one run into a folder: chunks, logs, evaluations,
+checkpoints, resume), `evaluation`, `restore` (a run's settings, checkpoints, transfer), `lock` (one writer per
+folder), `logs` (JSONL logs that survive crashes),
+`validation` (user input checked before any compile), `report` (option tables, tree values,
+figures) and `sweep` (a grid of runs and Table I).
+"""
+
+from ldsc_jax.runs.evaluation import evaluate
+from ldsc_jax.runs.loop import Interrupted, RunWriteError, interrupted_line, is_fresh, run
+from ldsc_jax.runs.restore import (check_checkpoint, check_init_from, init_from, load, load_run_config,
+                                   load_trainer, restore_state)
+from ldsc_jax.runs.spec import EXIT_BAD_INPUT, BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.validation import resolve_devices, validate_config
+
+__all__ = ["BadInput", "EXIT_BAD_INPUT", "Interrupted", "RunSpec", "RunWriteError", "interrupted_line", "is_fresh", "check_checkpoint", "check_init_from", "evaluate", "init_from",
+           "load", "load_run_config", "load_trainer", "resolve_devices", "restore_state", "run",
+           "validate_config", "with_schedule_budget"]

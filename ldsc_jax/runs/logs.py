@@ -1,0 +1,52 @@
+"""A run's JSONL logs (episodes.jsonl, evals.jsonl): rows appended per chunk and synced to disk,
+cut back to a checkpoint on resume; a half-written last line (a crash mid-write) is dropped."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+
+def append_rows(path: Path, rows: list[dict]) -> None:
+    """Append `rows` as one write, flushed and fsynced."""
+    if not rows:
+        return
+    with path.open("a") as f:
+        f.write("".join(json.dumps(r) + "\n" for r in rows))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The complete rows of a log (a partial or unreadable line is skipped)."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows
+
+
+def cut_back(path: Path, chunk: int) -> None:
+    """Keep only the complete rows of chunks up to `chunk` (atomically): resuming from that
+    checkpoint writes the later ones again, identically."""
+    if not path.exists():
+        return
+    keep = [r for r in read_rows(path) if isinstance(r.get("chunk"), int) and r["chunk"] <= chunk]
+    write_atomic(path, "".join(json.dumps(r) + "\n" for r in keep))
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """`path` holds `text` or its old content, never a mix (a temporary file, fsynced, renamed)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    tmp.replace(path)

@@ -1,0 +1,280 @@
+"""One training run into a folder: compiled chunks, logs, evaluations, checkpoints, resume.
+
+The host loops only over chunks: each chunk is one compiled program that advances every
+seed `chunk_steps` env steps; between chunks the run appends the finished episodes to
+episodes.jsonl, evaluates greedily every `eval_every` chunks and checkpoints every
+`checkpoint_every`. A resumed run continues from its newest intact checkpoint and cuts the
+logs back to it, so an interrupted run ends with the same files as an uninterrupted one.
+One process writes a folder at a time (`RunLock`); Ctrl-C and SIGTERM let a checkpoint save
+in progress finish and raise `Interrupted`; a failed write raises `RunWriteError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import jax
+import numpy as np
+
+from ldsc_jax.agents.config import LDSCConfig, config_to_dict
+from ldsc_jax.agents.methods import get_method
+from ldsc_jax.checkpoint import (RUN_FORMAT, Checkpoints, DamagedCheckpointError, FormatError, check_format,
+                                 run_meta, short_reason)
+from ldsc_jax.runs import logs
+from ldsc_jax.runs.evaluation import evaluate
+from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
+from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.sharding import to_host
+from ldsc_jax.train import make_train
+
+LOG_FILES = ("episodes.jsonl", "evals.jsonl", "summary.json", "transfer.json")
+
+
+class Interrupted(Exception):
+    """Ctrl-C (SIGINT) or SIGTERM stopped the run; its checkpoints are intact."""
+
+    def __init__(self, signum: int, last_checkpoint: int | None = None):
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.last_checkpoint = signum, last_checkpoint
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+class RunWriteError(Exception):
+    """A log or checkpoint could not be written (disk full, say); the last good checkpoint is intact."""
+
+
+def interrupted_line(err: BaseException, resume_command: str) -> str:
+    """The one line a script prints when a run was interrupted."""
+    name = err.args[0] if isinstance(err, Interrupted) else "SIGINT"
+    last = getattr(err, "last_checkpoint", None)
+    saved = f"checkpoint {last} is the last one" if last is not None else "no checkpoint yet"
+    return f"interrupted ({name}); {saved}; continue with: {resume_command}"
+
+
+def is_fresh(out: Path) -> bool:
+    """Whether `out` holds nothing of a run: absent, empty, or only an empty checkpoints/ folder
+    and a lock (what a run killed while compiling, before its first write, leaves)."""
+    if not out.exists():
+        return True
+    for entry in out.iterdir():
+        if entry.name == LOCK_NAME or (entry.name == "checkpoints" and entry.is_dir() and not any(entry.iterdir())):
+            continue
+        return False
+    return True
+
+
+def run(config: LDSCConfig, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+        stop_after_chunks: int | None = None, desc: str | None = None,
+        devices: int | None = None) -> dict[str, Any]:
+    """Train (or resume) one run into `out`; returns the summary. `devices`: how many
+    devices share the seeds (None: all; not part of the run, so a run resumes on any
+    count). `stop_after_chunks` simulates an interruption (for tests)."""
+    lock = RunLock(out) if _primary() else contextlib.nullcontext()
+    with lock, interrupt_signals() as signals:
+        return _run(config, spec, out, resume, progress, stop_after_chunks, desc, devices, signals)
+
+
+def _run(config, spec, out, resume, progress, stop_after_chunks, desc, devices, signals) -> dict[str, Any]:
+    config = with_schedule_budget(config, spec)
+    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
+    resuming = resume and has_checkpoint(out / "checkpoints")
+    if resume and not resuming and _primary():
+        print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
+        for name in LOG_FILES:
+            (out / name).unlink(missing_ok=True)
+    # Before any compile or write: a checkpoint whose options do not fit changes nothing.
+    old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
+    if not resuming and _primary():   # the settings first, atomically: a folder with them can always resume
+        _write(out / "config.json", json.dumps({"format": RUN_FORMAT, "config": config_to_dict(config),
+                                                 "run": dataclasses.asdict(spec)}, indent=2))
+    ckpt = Checkpoints(out / "checkpoints")
+    try:
+        return _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
+                      signals)
+    finally:
+        ckpt.close()
+
+
+def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
+           signals) -> dict[str, Any]:
+    chunk, wall, earlier_compile_s = 0, 0.0, 0.0
+    if resuming:
+        try:
+            check_format(_latest_format(ckpt), str(out / "checkpoints"))
+            # Onto this trainer's devices, whatever the count the checkpoint was saved from.
+            state, meta, step, skipped = ckpt.restore_intact(trainer.abstract_state())
+        except (FormatError, DamagedCheckpointError) as err:
+            raise BadInput(str(err)) from None
+        for bad, reason in skipped:
+            print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); resuming from "
+                  f"checkpoint {step}", file=sys.stderr)
+        chunk, wall, earlier_compile_s = meta["chunk"], meta["wall_s"], meta.get("compile_s", 0.0)
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            logs.cut_back(out / name, chunk)
+    else:
+        state = trainer.init(jax.random.PRNGKey(spec.base_seed))
+        if old_trainer is not None:
+            state, transfer = init_from(trainer, state, Path(spec.init_from), old_trainer)
+            if _primary():
+                _write(out / "transfer.json", json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
+    signals.last_checkpoint = chunk if resuming else None
+    trainer.compile()
+    compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
+    save = lambda: _save(ckpt, chunk, state, run_meta(config, dataclasses.asdict(spec), chunk, wall) |
+                         {"compile_s": compile_s()}, signals)
+    bar = _progress(progress, spec.episodes, desc or trainer.env.name)
+    eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
+    done_chunks = 0
+    while True:
+        episodes, env_steps = to_host((state.episodes, state.env_steps))
+        steps = int(env_steps[0])
+        if episodes.min() >= spec.episodes or steps >= spec.max_steps:
+            break
+        if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
+            return {"interrupted": True, "chunk": chunk}
+        t0, compiled_before = time.perf_counter(), trainer.compile_s
+        state, log = trainer.train_chunk(state)
+        jax.block_until_ready(state.env_steps)
+        dt = time.perf_counter() - t0 - (trainer.compile_s - compiled_before)   # a structural program's first use
+        wall += dt
+        chunk += 1
+        done_chunks += 1
+        rows = log.rows()
+        for r in rows:
+            r["chunk"] = chunk
+        _append(out / "episodes.jsonl", rows, ckpt)
+        if chunk % spec.eval_every == 0:
+            ev = evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes)
+            _append(out / "evals.jsonl", [dict(chunk=chunk, env_steps=steps + spec.chunk_steps,
+                                              episodes=to_host(state.episodes).tolist(), **ev)], ckpt)
+        if chunk % spec.checkpoint_every == 0:
+            save()
+        episodes, env_steps = to_host((state.episodes, state.env_steps))
+        recent = [r["success"] for r in rows]
+        if bar is None and (chunk % 10 == 0 or chunk == 1):
+            print(f"{desc + ': ' if desc else ''}chunk {chunk} steps/seed {int(env_steps[0])} episodes(min) "
+                  f"{int(episodes.min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
+                  f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}", flush=True)
+        if bar is not None:
+            bar.update(int(episodes.min()) - bar.n)
+            bar.set_postfix(success=f"{np.mean(recent):.2f}" if recent else "-",
+                            steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}")
+    if bar is not None:
+        bar.close()
+    final = evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes)
+    if chunk not in ckpt.all_steps():
+        save()
+    episodes, env_steps = to_host((state.episodes, state.env_steps))
+    summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, devices=trainer.devices,
+                   chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
+                   train_wall_s=wall, compile_s=compile_s(), final_eval=final)
+    if get_method(config.method).skill_chaining:
+        summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
+    if _primary():
+        _write(out / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _latest_format(ckpt: Checkpoints):
+    """The format named by the newest readable meta (RUN_FORMAT if none reads: then every
+    checkpoint is damaged, which `restore_intact` reports)."""
+    for step in sorted(ckpt.all_steps(), reverse=True):
+        try:
+            return ckpt.restore_meta(step).get("format")
+        except Exception:                # damaged; an older one may read
+            continue
+    return RUN_FORMAT
+
+
+def _save(ckpt: Checkpoints, chunk: int, state, meta: dict, signals) -> None:
+    """Checkpoint `chunk`; a signal that arrives meanwhile waits until the save is complete."""
+    with signals.deferred():
+        try:
+            ckpt.save(chunk, state, meta)
+        except Exception as err:        # disk full and other I/O errors reach us as many kinds
+            last = max([s for s in ckpt.all_steps() if s != chunk], default=None)
+            raise RunWriteError(f"{ckpt.directory}: cannot write checkpoint {chunk} ({short_reason(err)}); "
+                                + (f"checkpoint {last} is intact" if last is not None else "no checkpoint yet")) \
+                from None
+    signals.last_checkpoint = chunk
+
+
+def _append(path: Path, rows: list[dict], ckpt: Checkpoints) -> None:
+    if not _primary():
+        return
+    try:
+        logs.append_rows(path, rows)
+    except OSError as err:
+        last = ckpt.latest_step()
+        raise RunWriteError(f"{path}: cannot write the log ({short_reason(err)}); "
+                            + (f"checkpoint {last} is intact" if last is not None else "no checkpoint yet")) from None
+
+
+def _write(path: Path, text: str) -> None:
+    try:
+        logs.write_atomic(path, text)
+    except OSError as err:
+        raise RunWriteError(f"{path}: cannot write ({short_reason(err)})") from None
+
+
+class _Signals:
+    """SIGINT/SIGTERM handling of a run: `Interrupted` at once, or after the save in progress."""
+
+    def __init__(self):
+        self.deferring, self.pending, self.last_checkpoint = False, None, None
+
+    def handle(self, signum, frame) -> None:
+        if self.deferring:
+            self.pending = signum
+            return
+        raise Interrupted(signum, self.last_checkpoint)
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        self.deferring = True
+        try:
+            yield
+        finally:
+            self.deferring = False
+        if self.pending is not None:
+            signum, self.pending = self.pending, None
+            raise Interrupted(signum, self.last_checkpoint)
+
+
+@contextlib.contextmanager
+def interrupt_signals() -> Iterator[_Signals]:
+    signals = _Signals()
+    if threading.current_thread() is not threading.main_thread():
+        yield signals                   # handlers can only be set from the main thread
+        return
+    previous = {s: signal.signal(s, signals.handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield signals
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _primary() -> bool:
+    """Whether this process writes the logs (all of them do under jax.distributed, which
+    would duplicate rows; orbax coordinates the checkpoint writes itself)."""
+    return jax.process_index() == 0
+
+
+def _progress(enabled: bool, total: int, name: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=name, unit="ep", dynamic_ncols=True)

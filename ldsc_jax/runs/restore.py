@@ -1,0 +1,122 @@
+"""Reading runs back: a run folder's settings, a checkpoint's trainer and state, and a previous
+run's options as the start of a new one (`--init-from`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ldsc_jax.agents.config import LDSCConfig, config_from_dict
+from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, read_run_config,
+                                 short_reason)
+from ldsc_jax.runs.spec import BadInput, RunSpec
+from ldsc_jax.train import Trainer, make_train
+from ldsc_jax.transfer import TransferError, check_transfer, graft_options
+
+
+def checkpoint_dir(path: Path) -> Path:
+    """The checkpoints/ folder of a run directory (or `path` itself, given that folder)."""
+    return path / "checkpoints" if (path / "checkpoints").is_dir() else path
+
+
+def has_checkpoint(directory: Path) -> bool:
+    """Whether `directory` holds a finished orbax checkpoint step (a folder named by its number)."""
+    return directory.is_dir() and any(p.name.isdigit() for p in directory.iterdir())
+
+
+def check_checkpoint(path: Path, flag: str) -> None:
+    """A run directory (or checkpoints/ folder) holding at least one checkpoint, or BadInput."""
+    if not has_checkpoint(checkpoint_dir(path)):
+        raise BadInput(f"{flag} {path}: no checkpoint found; give the --out directory of a finished or "
+                       "interrupted run (it holds checkpoints/)")
+
+
+def load_run_config(out: Path) -> tuple[LDSCConfig, RunSpec]:
+    """(config, spec) of the run in `out` from its config.json, or BadInput (unreadable, another
+    format, unknown fields)."""
+    try:
+        saved = json.loads((out / "config.json").read_text())
+        check_format(saved.get("format"), str(out / "config.json"))
+        return config_from_dict(saved["config"]), RunSpec(**saved["run"])
+    except FormatError as err:
+        raise BadInput(str(err)) from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise BadInput(f"{out / 'config.json'}: cannot read the run's settings ({err}); "
+                       "start a new run in another --out") from None
+
+
+def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:
+    """(trainer, meta) of a checkpointed run, from its metadata alone (no state is read); the
+    layout and tree files travel in the metadata, so a moved checkpoint still loads."""
+    ckpt = Checkpoints(checkpoint_dir(path))
+    try:
+        if ckpt.latest_step() is None:
+            raise FileNotFoundError(f"{path}: no checkpoint found (expected a run directory or its checkpoints/)")
+        meta = ckpt.restore_meta(step)
+    finally:
+        ckpt.close()
+    config = read_run_config(meta, str(checkpoint_dir(path)))
+    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"]), meta
+
+
+def restore_state(trainer: Trainer, path: Path, step: int | None = None):
+    """(state, meta) of the run checkpointed at `path`, whose trainer is `trainer` (from
+    `load_trainer`), onto this machine's devices."""
+    ckpt = Checkpoints(checkpoint_dir(path))
+    try:
+        return ckpt.restore(trainer.abstract_state(), step)
+    finally:
+        ckpt.close()
+
+
+def load(path: Path, step: int | None = None):
+    """(trainer, state, meta) restored from a checkpoint directory onto this machine's devices:
+    checkpoint `step`, or the newest one that reads back whole (each newer, damaged one is
+    named on stderr, with why); DamagedCheckpointError if none does."""
+    if step is not None:
+        trainer, _ = load_trainer(path, step)
+        return (trainer, *restore_state(trainer, path, step))
+    ckpt = Checkpoints(checkpoint_dir(path))
+    skipped = []
+    try:
+        for candidate in sorted(ckpt.all_steps(), reverse=True):
+            try:
+                meta = ckpt.restore_meta(candidate)
+                trainer = make_train(read_run_config(meta, str(checkpoint_dir(path))), meta["run"]["seeds"],
+                                     meta["run"]["chunk_steps"])
+                state, meta = ckpt.restore(trainer.abstract_state(), candidate)
+            except FormatError:
+                raise
+            except Exception as err:      # orbax and tensorstore raise many kinds for damaged files
+                skipped.append((candidate, short_reason(err)))
+                continue
+            for bad, reason in skipped:
+                print(f"{checkpoint_dir(path)}: checkpoint {bad} cannot be read ({reason}); using checkpoint "
+                      f"{candidate}", file=sys.stderr)
+            return trainer, state, meta
+    finally:
+        ckpt.close()
+    if not skipped:
+        raise FileNotFoundError(f"{path}: no checkpoint found (expected a run directory or its checkpoints/)")
+    raise DamagedCheckpointError(f"{checkpoint_dir(path)}: no checkpoint can be read ("
+                                 + "; ".join(f"step {s}: {r}" for s, r in skipped) + ")")
+
+
+def check_init_from(trainer: Trainer, path: Path) -> Trainer:
+    """The trainer of the run checkpointed at `path` (no state is read), or BadInput unless
+    its options fit `trainer`'s run."""
+    try:
+        old_trainer = load_trainer(path)[0]
+        check_transfer(trainer, old_trainer)
+    except (TransferError, FileNotFoundError) as err:
+        raise BadInput(f"--init-from {path}: {err}") from None
+    return old_trainer
+
+
+def init_from(trainer: Trainer, state, path: Path, old_trainer: Trainer | None = None):
+    """(`state` with the options of the run checkpointed at `path`, the transfer report; see
+    ldsc_jax.transfer); `old_trainer`: what `check_init_from` returned for it, if already called."""
+    old_trainer = old_trainer or check_init_from(trainer, path)
+    old_state, _ = restore_state(old_trainer, path)
+    return graft_options(trainer, state, old_trainer, old_state)

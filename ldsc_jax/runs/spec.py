@@ -1,0 +1,45 @@
+"""What a run is besides its agent config, and the error for bad user input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.methods import get_method
+
+EXIT_BAD_INPUT = 2   # the exit code of every command-line script for a user error
+
+
+class BadInput(Exception):
+    """A user error: printed as one line, exit code 2, before anything is written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """What one training run does besides the agent's config."""
+
+    seeds: int = 4
+    episodes: int = 50            # stop once every seed has finished this many episodes
+    max_steps: int = 2_000_000    # ... or after this many env steps per seed
+    chunk_steps: int = 1000
+    eval_every: int = 10          # chunks between greedy evaluations
+    eval_episodes: int = 5        # greedy episodes per seed in each evaluation
+    checkpoint_every: int = 5     # chunks between checkpoints
+    base_seed: int = 0
+    init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
+
+    def __post_init__(self):
+        if min(self.seeds, self.episodes, self.chunk_steps, self.eval_every, self.checkpoint_every,
+               self.eval_episodes) < 1:
+            raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
+                           "--checkpoint-every must be positive")
+
+
+def with_schedule_budget(config: LDSCConfig, spec: RunSpec) -> LDSCConfig:
+    """`config` with its exploration schedules stretched to the run's step budget (episodes x
+    the time limit, at most max_steps), unless it names `schedule_steps` itself."""
+    import envs_mjx
+    if config.schedule_steps is not None or not get_method(config.method).skill_chaining:
+        return config
+    time_limit = envs_mjx.make(config.map, time_limit=config.time_limit).time_limit
+    return dataclasses.replace(config, schedule_steps=min(spec.episodes * time_limit, spec.max_steps))

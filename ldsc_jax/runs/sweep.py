@@ -1,0 +1,340 @@
+"""Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
+the runs go side by side in worker processes.
+
+Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
+checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
+OUT/results.csv (Table I: success rate, completion time, average reward, wall-clock; mean
+and standard deviation over seeds) and OUT/reward_curves.png (mean and 95% interval over
+seeds, one panel per map, one line per method).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import csv
+import dataclasses
+import json
+import multiprocessing
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+from ldsc_jax.agents.methods import get_method
+from ldsc_jax.checkpoint import RUN_FORMAT
+from ldsc_jax.runs.lock import RunLock
+from ldsc_jax.runs.logs import read_rows, write_atomic
+from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
+from ldsc_jax.runs.restore import check_checkpoint, check_init_from
+from ldsc_jax.runs.spec import BadInput, RunSpec
+from ldsc_jax.runs.validation import validate_config
+from ldsc_jax.stats import summarize
+from ldsc_jax.train import make_train
+
+PAPER = {  # Table I of the paper: success rate %, time
+    ("point_maze", "dsc"): ("0 ± 0", "1063 ± 274"), ("point_maze", "ddpg"): ("0 ± 0", "1187 ± 116"),
+    ("point_maze", "option_critic"): ("0 ± 0", "1030 ± 147"), ("point_maze", "ldsc"): ("100 ± 0", "485 ± 174"),
+    ("four_rooms", "dsc"): ("86 ± 8", "1035 ± 479"), ("four_rooms", "ddpg"): ("0 ± 0", "1331 ± 355"),
+    ("four_rooms", "option_critic"): ("0 ± 0", "1181 ± 500"), ("four_rooms", "ldsc"): ("95 ± 2", "678 ± 208"),
+    ("e_maze", "dsc"): ("0 ± 0", "1345 ± 145"), ("e_maze", "ddpg"): ("0 ± 0", "1344 ± 83"),
+    ("e_maze", "option_critic"): ("0 ± 0", "960 ± 306"), ("e_maze", "ldsc"): ("100 ± 0", "86.5 ± 12.5"),
+    ("tunnel", "dsc"): ("0 ± 0", "1368 ± 370"), ("tunnel", "ddpg"): ("0 ± 0", "1527 ± 527"),
+    ("tunnel", "option_critic"): ("0 ± 0", "1349 ± 349"), ("tunnel", "ldsc"): ("81.8 ± 3.6", "906 ± 306"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """The grid and the per-run settings; every field is a command-line option."""
+
+    # Defaults: the quick CPU sweep (about 5 minutes on 2 cores, the two runs side by side).
+    maps: tuple[str, ...] = ("key_room",)
+    methods: tuple[str, ...] = ("ldsc", "dsc")
+    seeds: int = 5                       # per run, vmapped
+    episodes: int = 140                  # per seed; a run ends when its slowest seed has them
+    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
+    max_steps: int = 2_000_000           # env steps per seed at most
+    chunk_steps: int = 500               # env steps per compiled chunk
+    eval_every: int = 20                 # chunks between greedy evaluations (and one at the end)
+    eval_episodes: int = 10              # greedy episodes per seed and task per evaluation
+    checkpoint_every: int = 10           # chunks between checkpoints (and one at the end)
+    base_seed: int = 0
+    tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
+    init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
+    overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
+
+
+PRESETS = {
+    "quick": SweepConfig(),
+    "paper": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
+                         methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
+                         episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
+                         checkpoint_every=10, overrides=()),
+}
+
+
+def run_config(sweep: SweepConfig, map_name: str, method: str):
+    """The agent config of one (map, method) run."""
+    tree = sweep.tree if get_method(method).uses_tree else None
+    return apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), sweep.overrides)
+
+
+def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:
+    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
+    return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
+                   eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
+                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from)
+
+
+def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
+    """(map, method, label, init_from) of every run; with `init_from`, a transferable method runs
+    from scratch (label METHOD) and from the checkpoint's options (METHOD+transfer), same seeds."""
+    cells = []
+    for map_name in sweep.maps:
+        for method in sweep.methods:
+            cells.append((map_name, method, method, None))
+            if sweep.init_from and get_method(method).transferable:
+                cells.append((map_name, method, f"{method}+transfer", sweep.init_from))
+    return cells
+
+
+def validate(sweep: SweepConfig) -> None:
+    """Every bad value fails here, before any compile or write."""
+    if not sweep.maps or not sweep.methods:
+        raise BadInput("--maps and --methods need at least one entry each")
+    for method in sweep.methods:
+        try:
+            get_method(method)
+        except ValueError as err:
+            raise BadInput(str(err)) from None
+    for field in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every", "max_steps"):
+        if getattr(sweep, field) < 1:
+            raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
+    if sweep.tree and len(sweep.maps) > 1:
+        raise BadInput("--tree applies to one map; give a single --maps entry with it")
+    if sweep.init_from:
+        check_checkpoint(Path(sweep.init_from), "--init-from")
+    for map_name, method, _, init_from in grid(sweep):
+        config = run_config(sweep, map_name, method)
+        validate_config(config)
+        if init_from:
+            check_init_from(make_train(config, sweep.seeds), Path(init_from))
+
+
+def default_jobs(runs: int) -> int:
+    """Worker processes for `runs` runs: one per CPU core (at most one per run) when JAX runs on
+    the CPU, where one process keeps about 1.5 cores busy; 1 on an accelerator, which one
+    process keeps busy and whose memory it preallocates."""
+    if jax.default_backend() != "cpu" or jax.process_count() > 1:
+        return 1
+    return max(1, min(runs, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
+def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, devices: int | None) -> dict[str, Any]:
+    """One run in a worker process (module level, so that a spawned process can import it)."""
+    return run(config, spec, run_dir, resume=resume, progress=False, desc=desc, devices=devices)
+
+
+def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
+              devices: int | None = None, jobs: int | None = None) -> list[dict[str, Any]]:
+    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
+    `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
+    once, each in its own process (None: `default_jobs`); a run's results do not depend on it."""
+    lock = RunLock(out) if jax.process_index() == 0 else contextlib.nullcontext()
+    with lock:
+        return _sweep_run(sweep, out, resume, progress, devices, jobs)
+
+
+def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
+    if not resume and jax.process_index() == 0:
+        write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
+    summaries: dict[int, dict[str, Any]] = {}
+    pending = []
+    for i, (map_name, method, label, init_from) in enumerate(grid(sweep)):
+        run_dir = out / Path(map_name).stem / label
+        if (run_dir / "summary.json").exists():
+            summaries[i] = json.loads((run_dir / "summary.json").read_text())
+            continue
+        pending.append((i, (run_config(sweep, map_name, method), run_spec(sweep, map_name, init_from), run_dir,
+                            (run_dir / "config.json").exists(), f"{Path(map_name).stem}/{label}", devices)))
+    jobs = min(jobs or default_jobs(len(pending)), max(len(pending), 1))
+    if jobs <= 1:
+        for i, (config, spec, run_dir, resuming, desc, devs) in pending:
+            summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
+    else:
+        # Spawned, not forked: JAX's runtime threads do not survive a fork.
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool, \
+                interrupt_signals():
+            futures = {pool.submit(_run_cell, *cell): i for i, cell in pending}
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    summaries[futures[future]] = future.result()
+            except (Interrupted, KeyboardInterrupt):
+                for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
+                    child.terminate()
+                raise
+    if jax.process_index() == 0:
+        write_results(out, sweep)
+    return [summaries[i] for i in sorted(summaries)]
+
+
+def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
+    """A finished run's summary and episodes, as `table_rows` takes them."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    episodes = read_rows(run_dir / "episodes.jsonl")
+    return dict(map=map_name, method=label, summary=summary, episodes=episodes)
+
+
+def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
+    runs = []
+    for map_name, _, label, _ in grid(sweep):
+        run_dir = out / Path(map_name).stem / label
+        if (run_dir / "summary.json").exists():
+            runs.append(load_run(run_dir, Path(map_name).stem, label))
+    return runs
+
+
+def episodes_to(episodes: list[dict], seed: int, level: float = 0.9, window: int = 10) -> float:
+    """First training episode of `seed` at which the success rate of the last `window` episodes
+    reaches `level` (NaN if never)."""
+    success = np.array([e["success"] for e in episodes if e["seed"] == seed], float)
+    if len(success) < window:
+        return float("nan")
+    hit = np.nonzero(np.convolve(success, np.ones(window) / window, mode="valid") >= level - 1e-9)[0]
+    return float(hit[0] + window) if len(hit) else float("nan")
+
+
+def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int = 50) -> list[dict[str, Any]]:
+    """Table I rows: the final greedy evaluation and the training episodes, summarised over
+    seeds (mean, std, 95% interval of the mean)."""
+    rows = []
+    for r in runs:
+        ev = r["summary"]["final_eval"]
+        success = np.array(ev["success_rate"]) * 100
+        steps = np.array(ev["steps"], float)
+        seeds = r["summary"]["seeds"]
+        by_seed = [[e for e in r["episodes"] if e["seed"] == s] for s in range(seeds)]
+        returns = np.array([np.mean([e["episode_return"] for e in eps]) if eps else np.nan for eps in by_seed])
+        train_success = np.array([100 * np.mean([e["success"] for e in eps[-last:]]) if eps else np.nan
+                                  for eps in by_seed])
+        to90 = np.array([episodes_to(r["episodes"], s) for s in range(seeds)])
+        sr, st, rw, ts = summarize(success), summarize(steps), summarize(returns), summarize(train_success)
+        rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
+                         eval_episodes=ev.get("eval_episodes"),
+                         success_mean=sr["mean"], success_std=sr["std"], success_ci95=sr["ci95"],
+                         steps_mean=st["mean"], steps_std=st["std"], steps_ci95=st["ci95"],
+                         sim_seconds_mean=st["mean"] * step_seconds, sim_seconds_std=st["std"] * step_seconds,
+                         train_success_last_mean=ts["mean"], train_success_last_std=ts["std"],
+                         avg_reward_mean=rw["mean"], avg_reward_std=rw["std"],
+                         episodes_to_90_mean=np.nanmean(to90) if np.isfinite(to90).any() else float("nan"),
+                         seeds_reaching_90=int(np.isfinite(to90).sum()),
+                         episodes=int(min(r["summary"]["episodes_per_seed"])),
+                         env_steps_per_seed=r["summary"]["env_steps_per_seed"],
+                         wall_s=r["summary"]["train_wall_s"], compile_s=r["summary"].get("compile_s", float("nan"))))
+    return rows
+
+
+def write_results(out: Path, sweep: SweepConfig) -> None:
+    runs = load_runs(out, sweep)
+    if not runs:
+        return
+    rows = table_rows(runs)
+    with (out / "results.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| map | method | greedy success % (95% CI) | completion time (steps) | training success, last 50 % | "
+             "average reward | episodes to 90% (seeds) | episodes | env steps / seed | training wall (s) | compile (s) | "
+             "paper success % | paper time |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
+        to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
+        ci = f" ({r['success_mean'] - r['success_ci95']:.0f}-{r['success_mean'] + r['success_ci95']:.0f})" \
+            if np.isfinite(r["success_ci95"]) else ""
+        lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
+                     f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['train_success_last_mean']:.1f} ± "
+                     f"{r['train_success_last_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
+                     f"{to90} | {r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | "
+                     f"{paper[0]} | {paper[1]} |")
+    n_eval = rows[0]["eval_episodes"]
+    lines += ["", f"Seeds per run: {rows[0]['seeds']}. Greedy success and completion time come from the final "
+              f"greedy evaluation ({n_eval or '?'} episodes per seed and task; failed episodes count as the time "
+              "limit); ± is the standard deviation over seeds and the brackets the 95% t-interval of the mean; "
+              "training success is each seed's last 50 training episodes (exploring); average reward is the "
+              "mean training-episode return; training wall is the time spent in training chunks and compile "
+              "the seconds spent compiling them (every restart's); episodes to 90% is the first training episode at which the last "
+              "10 episodes' success rate reaches 90%, averaged over the seeds that got there (their count in "
+              "brackets). Paper columns: Table I of the LDSC paper; its 'Time (s)' is not defined there (some "
+              "of its values exceed the 1,000-step limit), so it is not comparable with ours."]
+    lines += task_table(runs)
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    plot_curves(runs, out / "reward_curves.png")
+
+
+def task_table(runs: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines of the final greedy success per task, for runs whose tree has several tasks."""
+    multi = [r for r in runs if "by_task" in r["summary"]["final_eval"]]
+    if not multi:
+        return []
+    lines = ["", "Per task (final greedy evaluation; success means one of the task's plans was followed to the goal):",
+             "", "| map | method | task | instruction | success rate % | completion time (steps) | "
+             "episodes of the task to 90% (seeds) |", "|---|---|---|---|---|---|---|"]
+    for r in multi:
+        seeds = r["summary"]["seeds"]
+        for t in r["summary"]["final_eval"]["by_task"]:
+            success, steps = np.array(t["success_rate"]) * 100, np.array(t["steps"], float)
+            own = [e for e in r["episodes"] if e.get("task", 0) == t["task"]]
+            to90 = np.array([episodes_to(own, s) for s in range(seeds)])
+            reach = "never" if not np.isfinite(to90).any() else f"{np.nanmean(to90):.0f} ({np.isfinite(to90).sum()})"
+            lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
+                         f"{success.mean():.1f} ± {success.std():.1f} | {steps.mean():.0f} ± {steps.std():.0f} | "
+                         f"{reach} |")
+    return lines
+
+
+def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(episode index, mean, 95% half-width) of the moving-average return over seeds."""
+    per_seed = [np.array([e["episode_return"] for e in episodes if e["seed"] == s]) for s in range(seeds)]
+    n = min(len(x) for x in per_seed)
+    if n == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    smooth = np.stack([np.convolve(x[:n], np.ones(window) / window, mode="valid") if n >= window else x[:n]
+                       for x in per_seed])
+    mean = smooth.mean(0)
+    half = 1.96 * smooth.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else np.zeros_like(mean)
+    return np.arange(len(mean)), mean, half
+
+
+def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    maps = list(dict.fromkeys(r["map"] for r in runs))
+    fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.4), squeeze=False)
+    for ax, map_name in zip(axes[0], maps):
+        for r in (r for r in runs if r["map"] == map_name):
+            x, mean, half = reward_curves(r["episodes"], r["summary"]["seeds"])
+            ax.plot(x, mean, label=r["method"])
+            ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+        ax.set_title(map_name)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
+    """The SweepConfig of `dataclasses.asdict(sweep)` (as sweep.json keeps it)."""
+    data = dict(data)
+    for key in ("maps", "methods", "overrides"):
+        data[key] = tuple(data[key])
+    data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
+    return SweepConfig(**data)
