@@ -140,3 +140,39 @@ def test_ctrl_c_stops_with_exit_130_and_names_the_resume_command(tmp_path):
     assert proc.returncode == 130, err
     assert err.count("\n") == 1 and "interrupted (SIGINT)" in err and f"--out {out} --resume" in err
     assert not (out / LOCK_NAME).exists()
+
+
+def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwise(straight):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from ldsc_jax.runs.health import FrozenSeeds
+    from ldsc_jax.runs.sweep import table_rows
+    from ldsc_jax.train import make_train
+    config, spec = config_and_spec()
+    config = runs.with_schedule_budget(config, spec)
+    trainer = make_train(config, 2, 100)
+    reference = trainer.init(jax.random.PRNGKey(0))
+    for _ in range(3):
+        reference, _ = trainer.train_chunk(reference)
+    state, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0)))
+    poison = lambda x: x.at[1].set(jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x
+    state = state.replace(learners=state.learners.replace(actor_params=jax.tree.map(poison, state.learners.actor_params)))
+    frozen = FrozenSeeds(2)
+    state = frozen.after_chunk(state, 1)
+    assert frozen.at == {1: 1} and frozen.as_json() == {"1": 1}
+    kept = jax.tree.map(lambda x: np.asarray(x[1]), state)
+    for chunk in (2, 3):
+        state, log = trainer.train_chunk(state)
+        state = frozen.after_chunk(state, chunk)
+        assert {r["seed"] for r in frozen.keep_rows(log.rows())} <= {0}
+    same = lambda a, b: all(np.array_equal(x, y, equal_nan=True) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    assert same(jax.tree.map(lambda x: x[0], state), jax.tree.map(lambda x: x[0], reference))   # seed 0 unharmed
+    assert same(jax.tree.map(lambda x: x[1], state), kept)                                      # seed 1 frozen
+    ev = frozen.blank(runs.evaluate(trainer, state, jax.random.PRNGKey(1), 1))
+    assert ev["success_rate"][1] is None and ev["success_rate"][0] is not None
+    # The tables leave the frozen seed out of every mean and say so.
+    summary = dict(straight[0], final_eval=ev, frozen_seeds=frozen.as_json())
+    episodes = [dict(seed=s, episode=0, success=True, episode_return=-5.0) for s in (0, 1)]
+    row = table_rows([dict(map="tiny_room", method="ddpg", summary=summary, episodes=episodes)])[0]
+    assert row["frozen_seeds"] == 1 and row["success_mean"] == 100 * ev["success_rate"][0]

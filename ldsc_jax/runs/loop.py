@@ -30,6 +30,7 @@ from ldsc_jax.checkpoint import (RUN_FORMAT, Checkpoints, DamagedCheckpointError
                                  run_meta, short_reason)
 from ldsc_jax.runs import logs
 from ldsc_jax.runs.evaluation import evaluate
+from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
 from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
@@ -130,17 +131,18 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
             if _primary():
                 _write(out / "transfer.json", json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
     signals.last_checkpoint = chunk if resuming else None
+    frozen = FrozenSeeds(spec.seeds, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if resuming else None,
+                         state)
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
     save = lambda: _save(ckpt, chunk, state, run_meta(config, dataclasses.asdict(spec), chunk, wall) |
-                         {"compile_s": compile_s()}, signals)
+                         {"compile_s": compile_s(), "frozen_seeds": frozen.as_json()}, signals)
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
     while True:
-        episodes, env_steps = to_host((state.episodes, state.env_steps))
-        steps = int(env_steps[0])
-        if episodes.min() >= spec.episodes or steps >= spec.max_steps:
+        episodes, steps = _progress_of(state, frozen)
+        if episodes is None or episodes.min() >= spec.episodes or steps >= spec.max_steps:
             break
         if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
             return {"interrupted": True, "chunk": chunk}
@@ -151,40 +153,52 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
         wall += dt
         chunk += 1
         done_chunks += 1
-        rows = log.rows()
+        state = frozen.after_chunk(state, chunk, desc)
+        rows = frozen.keep_rows(log.rows())
         for r in rows:
             r["chunk"] = chunk
         _append(out / "episodes.jsonl", rows, ckpt)
         if chunk % spec.eval_every == 0:
-            ev = evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes)
+            ev = frozen.blank(evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes))
             _append(out / "evals.jsonl", [dict(chunk=chunk, env_steps=steps + spec.chunk_steps,
                                               episodes=to_host(state.episodes).tolist(), **ev)], ckpt)
         if chunk % spec.checkpoint_every == 0:
             save()
-        episodes, env_steps = to_host((state.episodes, state.env_steps))
+        episodes, steps = _progress_of(state, frozen)
+        if episodes is None:
+            break
         recent = [r["success"] for r in rows]
+        note = f" frozen seeds {sorted(frozen.at)}" if frozen.at else ""
         if bar is None and (chunk % 10 == 0 or chunk == 1):
-            print(f"{desc + ': ' if desc else ''}chunk {chunk} steps/seed {int(env_steps[0])} episodes(min) "
+            print(f"{desc + ': ' if desc else ''}chunk {chunk} steps/seed {steps} episodes(min) "
                   f"{int(episodes.min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
-                  f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}", flush=True)
+                  f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}{note}", flush=True)
         if bar is not None:
             bar.update(int(episodes.min()) - bar.n)
             bar.set_postfix(success=f"{np.mean(recent):.2f}" if recent else "-",
-                            steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}")
+                            steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}", **({"frozen": len(frozen.at)}
+                                                                                  if frozen.at else {}))
     if bar is not None:
         bar.close()
-    final = evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes)
+    final = frozen.blank(evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes))
     if chunk not in ckpt.all_steps():
         save()
     episodes, env_steps = to_host((state.episodes, state.env_steps))
     summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, devices=trainer.devices,
                    chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
-                   train_wall_s=wall, compile_s=compile_s(), final_eval=final)
+                   train_wall_s=wall, compile_s=compile_s(), frozen_seeds=frozen.as_json(), final_eval=final)
     if get_method(config.method).skill_chaining:
         summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
     if _primary():
         _write(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def _progress_of(state, frozen: FrozenSeeds) -> tuple[np.ndarray | None, int]:
+    """(episodes of each seed that is not frozen, env steps per seed); None once all are frozen."""
+    episodes, env_steps = to_host((state.episodes, state.env_steps))
+    alive = np.array([s not in frozen.at for s in range(len(episodes))])
+    return (episodes[alive] if alive.any() else None), int(env_steps.max())
 
 
 def _latest_format(ckpt: Checkpoints):

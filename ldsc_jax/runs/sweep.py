@@ -214,14 +214,15 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int 
     rows = []
     for r in runs:
         ev = r["summary"]["final_eval"]
-        success = np.array(ev["success_rate"]) * 100
+        success = np.array(ev["success_rate"], float) * 100      # frozen seeds: null, NaN here, skipped
         steps = np.array(ev["steps"], float)
         seeds = r["summary"]["seeds"]
-        by_seed = [[e for e in r["episodes"] if e["seed"] == s] for s in range(seeds)]
+        frozen = {int(s) for s in r["summary"].get("frozen_seeds", {})}        # left out of every mean
+        by_seed = [[e for e in r["episodes"] if e["seed"] == s] if s not in frozen else [] for s in range(seeds)]
         returns = np.array([np.mean([e["episode_return"] for e in eps]) if eps else np.nan for eps in by_seed])
         train_success = np.array([100 * np.mean([e["success"] for e in eps[-last:]]) if eps else np.nan
                                   for eps in by_seed])
-        to90 = np.array([episodes_to(r["episodes"], s) for s in range(seeds)])
+        to90 = np.array([episodes_to(r["episodes"], s) if s not in frozen else np.nan for s in range(seeds)])
         sr, st, rw, ts = summarize(success), summarize(steps), summarize(returns), summarize(train_success)
         rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
                          eval_episodes=ev.get("eval_episodes"),
@@ -234,6 +235,7 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int 
                          seeds_reaching_90=int(np.isfinite(to90).sum()),
                          episodes=int(min(r["summary"]["episodes_per_seed"])),
                          env_steps_per_seed=r["summary"]["env_steps_per_seed"],
+                         frozen_seeds=len(frozen),
                          wall_s=r["summary"]["train_wall_s"], compile_s=r["summary"].get("compile_s", float("nan"))))
     return rows
 
@@ -256,7 +258,8 @@ def write_results(out: Path, sweep: SweepConfig) -> None:
         to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
         ci = f" ({r['success_mean'] - r['success_ci95']:.0f}-{r['success_mean'] + r['success_ci95']:.0f})" \
             if np.isfinite(r["success_ci95"]) else ""
-        lines.append(f"| {r['map']} | {r['method']} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
+        frozen = f" ({r['frozen_seeds']} of {r['seeds']} seeds frozen: NaN)" if r["frozen_seeds"] else ""
+        lines.append(f"| {r['map']} | {r['method']}{frozen} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
                      f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['train_success_last_mean']:.1f} ± "
                      f"{r['train_success_last_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
                      f"{to90} | {r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | "
@@ -287,12 +290,13 @@ def task_table(runs: list[dict[str, Any]]) -> list[str]:
     for r in multi:
         seeds = r["summary"]["seeds"]
         for t in r["summary"]["final_eval"]["by_task"]:
-            success, steps = np.array(t["success_rate"]) * 100, np.array(t["steps"], float)
+            success, steps = np.array(t["success_rate"], float) * 100, np.array(t["steps"], float)
             own = [e for e in r["episodes"] if e.get("task", 0) == t["task"]]
             to90 = np.array([episodes_to(own, s) for s in range(seeds)])
             reach = "never" if not np.isfinite(to90).any() else f"{np.nanmean(to90):.0f} ({np.isfinite(to90).sum()})"
             lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
-                         f"{success.mean():.1f} ± {success.std():.1f} | {steps.mean():.0f} ± {steps.std():.0f} | "
+                         f"{np.nanmean(success):.1f} ± {np.nanstd(success):.1f} | {np.nanmean(steps):.0f} ± "
+                         f"{np.nanstd(steps):.0f} | "
                          f"{reach} |")
     return lines
 
