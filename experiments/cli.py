@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Any, Callable
 
-from ldsc_jax.runs import resolve_devices
+from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, Interrupted, RunWriteError, interrupted_line, resolve_devices
 
 
 def add_device_args(p: argparse.ArgumentParser) -> None:
@@ -20,3 +22,20 @@ def add_device_args(p: argparse.ArgumentParser) -> None:
 def device_args(args: argparse.Namespace) -> int | None:
     """The device count of --devices / --distributed (None: all), or BadInput."""
     return resolve_devices(args.devices, args.distributed)
+
+
+def run_guarded(call: Callable[[], Any], resume_command: str) -> tuple[int, Any]:
+    """(0, what `call` returns), or (exit code, None) after one line on stderr: 2 for bad
+    input (another writer, a run of another format), 1 for a failed write, 130/143 for Ctrl-C
+    or SIGTERM (naming `resume_command`)."""
+    try:
+        return 0, call()
+    except BadInput as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT, None
+    except RunWriteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1, None
+    except (Interrupted, KeyboardInterrupt) as err:
+        print(interrupted_line(err, resume_command), file=sys.stderr)
+        return getattr(err, "exit_code", 130), None

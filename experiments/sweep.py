@@ -24,10 +24,10 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, device_args
+from experiments.cli import add_device_args, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.checkpoint import FormatError, check_format
-from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, Interrupted, RunWriteError, interrupted_line, is_fresh
+from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, is_fresh
 from ldsc_jax.runs.sweep import PRESETS, SweepConfig, sweep_from_dict, sweep_run, validate
 
 
@@ -112,17 +112,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs)
-    except BadInput as err:      # another writer, a run folder of another format
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except RunWriteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except (Interrupted, KeyboardInterrupt) as err:
-        print(interrupted_line(err, f"python -m experiments.sweep --out {out} --resume"), file=sys.stderr)
-        return getattr(err, "exit_code", 130)
+    code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs),
+                          f"python -m experiments.sweep --out {out} --resume")
+    if code:
+        return code
     print((out / "results.md").read_text())
     print(f"results in {out}/ (results.md, results.csv, reward_curves.png, one folder per run)")
     return 0

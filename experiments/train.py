@@ -16,11 +16,11 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, device_args
+from experiments.cli import add_device_args, device_args, run_guarded
 from ldsc_jax.agents.config import LDSCConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, Interrupted, RunSpec, RunWriteError, check_checkpoint,
-                           interrupted_line, is_fresh, load_run_config, run, validate_config)
+from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
+                           validate_config)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -78,17 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BadInput, ValueError, OSError) as err:   # BadInput, LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        summary = run(config, spec, out, resume=args.resume, progress=not args.no_progress, devices=devices)
-    except BadInput as err:   # another writer, a resumed run of another format, options that do not fit
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except RunWriteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except (Interrupted, KeyboardInterrupt) as err:
-        print(interrupted_line(err, f"python -m experiments.train --out {out} --resume"), file=sys.stderr)
-        return getattr(err, "exit_code", 130)
+    code, summary = run_guarded(lambda: run(config, spec, out, resume=args.resume, progress=not args.no_progress,
+                                            devices=devices), f"python -m experiments.train --out {out} --resume")
+    if code:
+        return code
     print(json.dumps({k: summary[k] for k in ("map", "seeds", "devices", "env_steps_per_seed", "train_wall_s",
                                               "final_eval")}))
     return 0
