@@ -51,7 +51,7 @@ def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
 def env_programs(env, batch: int, steps: int):
     """Jitted rollouts of `steps` env steps at `batch`: the full env and bare MJX."""
     reset = jax.vmap(env.reset)
-    step = jax.vmap(env.step)
+    auto_reset_step = jax.vmap(env.auto_reset_step)
 
     @jax.jit
     def env_rollout(key):
@@ -60,10 +60,7 @@ def env_programs(env, batch: int, steps: int):
         def body(s, k):
             k_act, k_reset = jax.random.split(k)
             a = jax.random.uniform(k_act, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = step(s, a)
-            fresh = reset(jax.random.split(k_reset, batch))
-            s = jax.tree_util.tree_map(lambda f, o: jnp.where(
-                s.done.reshape((-1,) + (1,) * (o.ndim - 1)), f, o), fresh, s)
+            _, s = auto_reset_step(s, a, jax.random.split(k_reset, batch))
             return s, s.reward
         _, rewards = jax.lax.scan(body, state, jax.random.split(key, steps))
         return rewards.sum()
@@ -123,8 +120,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                 overrides: Sequence[str] = (), tree: str | None = None,
                 profile_dir: str | None = None, hlo_dir: str | None = None,
                 devices: int | None = None) -> list[dict]:
-    from experiments.train import apply_overrides
-    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
     from ldsc_jax.train import make_train
 
     config = apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), overrides)
@@ -198,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
     p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
-    from experiments.train import add_device_args
+    from experiments.cli import add_device_args
     add_device_args(p_train)
     args = parser.parse_args(argv)
     if args.what == "train":
@@ -227,8 +223,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_train(args) -> int:
-    from experiments.train import BadInput, apply_overrides, device_args, validate_config
-    from ldsc_jax.agents.config import LDSCConfig
+    from experiments.cli import device_args
+    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+    from ldsc_jax.runs import BadInput, validate_config
     try:
         devices = device_args(args)
         counts = [int(b) for b in args.seeds.split(",") if b]

@@ -14,6 +14,7 @@ between calls. The device count changes the results only by float rounding (READ
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import jax
@@ -24,8 +25,9 @@ from jax.sharding import PartitionSpec as P
 import envs_mjx
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
+from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
-from ldsc_jax.agents.types import StepInfo
+from ldsc_jax.agents.types import Agent, StepInfo
 from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
 
 
@@ -60,21 +62,21 @@ class Trainer:
         self.devices = devices_for(n_seeds, devices)
         self.mesh = seed_mesh(self.devices)
         self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
+        self.method = get_method(config.method)
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
-        self.tree = load_env_tree(self.env, config.tree) if config.method == "ldsc" else None
-        if config.method == "option_critic":
-            self.agent = OptionCritic(config.option_critic, self.env)
-        else:
-            self.agent = LDSC(config, self.env, self.tree)
+        self.tree = load_env_tree(self.env, config.tree) if self.method.uses_tree else None
+        self.agent: Agent = LDSC(config, self.env, self.tree) if self.method.skill_chaining \
+            else OptionCritic(config.option_critic, self.env)
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
         self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
         self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
         self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
-        has_fill = hasattr(self.agent, "fill_option_data")
-        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) if has_fill else None
+        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) \
+            if self.method.skill_chaining else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
         self._evaluate_many: dict[int, Any] = {}
+        self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
@@ -95,6 +97,23 @@ class Trainer:
     def shard(self, state: LDSCState) -> LDSCState:
         """`state` on this trainer's devices (a no-op for a state that is already there)."""
         return jax.device_put(state, self.sharding)
+
+    def compile(self) -> float:
+        """Compile the chunk program now instead of at its first call; returns the seconds it
+        took. The structural programs compile at their first use (many runs never need them);
+        `compile_s` adds up every compile of this trainer, which a run reports apart from its
+        training time."""
+        self._chunk = self._compiled(self._chunk, self.abstract_state())
+        return self.compile_s
+
+    def _compiled(self, program, state):
+        """`program` compiled ahead of time for `state`'s shapes (the time goes to `compile_s`)."""
+        if not hasattr(program, "lower"):
+            return program                     # compiled already
+        t0 = time.perf_counter()
+        compiled = program.lower(state).compile()
+        self.compile_s += time.perf_counter() - t0
+        return compiled
 
     def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
         step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))
@@ -123,8 +142,10 @@ class Trainer:
         """The rare structural work between chunks: classifier fits and new options (when some
         seed asked for them), then the data of each new option, one option per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
+            self._structural = self._compiled(self._structural, state)
             state = self._structural(state)
         while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):
+            self._fill = self._compiled(self._fill, state)
             state = self._fill(state)
         return state
 
