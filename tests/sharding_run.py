@@ -32,6 +32,7 @@ jax.config.update("jax_compilation_cache_dir",
                   os.environ.get("LDSC_TEST_CACHE", os.path.join(tempfile.gettempdir(), "ldsc_jax_test_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+from experiments import train as train_mod  # noqa: E402
 from ldsc_jax.agents.config import config_from_dict  # noqa: E402
 from ldsc_jax import sharding  # noqa: E402
 from ldsc_jax.checkpoint import Checkpoints  # noqa: E402

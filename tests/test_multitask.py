@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import envs_mjx
+from experiments import train as train_mod
 from ldsc_jax import runs
-from ldsc_jax.checkpoint import run_meta
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, load_env_tree
-from ldsc_jax.checkpoint import Checkpoints
+from ldsc_jax.checkpoint import Checkpoints, run_meta
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.train import make_train
 
