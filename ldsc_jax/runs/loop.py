@@ -82,21 +82,23 @@ def run(config: LDSCConfig, spec: RunSpec, out: Path, resume: bool = False, prog
     """Train (or resume) one run into `out`; returns the summary. `devices`: how many
     devices share the seeds (None: all; not part of the run, so a run resumes on any
     count). `stop_after_chunks` simulates an interruption (for tests)."""
-    lock = RunLock(out) if _primary() else contextlib.nullcontext()
-    with lock, interrupt_signals() as signals:
-        return _run(config, spec, out, resume, progress, stop_after_chunks, desc, devices, signals)
-
-
-def _run(config, spec, out, resume, progress, stop_after_chunks, desc, devices, signals) -> dict[str, Any]:
     config = with_schedule_budget(config, spec)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     resuming = resume and has_checkpoint(out / "checkpoints")
+    # Before the lock or any write: a checkpoint whose options do not fit leaves nothing behind.
+    old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
+    lock = RunLock(out) if _primary() else contextlib.nullcontext()
+    with lock, interrupt_signals() as signals:
+        return _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
+                    signals)
+
+
+def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
+         signals) -> dict[str, Any]:
     if resume and not resuming and _primary():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
             (out / name).unlink(missing_ok=True)
-    # Before any compile or write: a checkpoint whose options do not fit changes nothing.
-    old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
     if not resuming and _primary():   # the settings first, atomically: a folder with them can always resume
         _write(out / "config.json", json.dumps({"format": RUN_FORMAT, "config": config_to_dict(config),
                                                  "run": dataclasses.asdict(spec)}, indent=2))
