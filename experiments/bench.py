@@ -120,10 +120,10 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                 overrides: Sequence[str] = (), tree: str | None = None,
                 profile_dir: str | None = None, hlo_dir: str | None = None,
                 devices: int | None = None) -> list[dict]:
-    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.train import make_train
 
-    config = apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), overrides)
+    config = apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), overrides)
     rows = []
     for seeds in seed_counts:
         trainer = make_train(config, seeds, chunk_steps=steps, devices=devices)
@@ -224,14 +224,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main_train(args) -> int:
     from experiments.cli import device_args
-    from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.runs import BadInput, validate_config
     try:
         devices = device_args(args)
         counts = [int(b) for b in args.seeds.split(",") if b]
         if not counts or min(counts) < 1 or args.steps < 1:
             raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer")
-        validate_config(apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set))
+        validate_config(apply_overrides(ExperimentConfig(method=args.method, map=args.map, tree=args.tree), args.set))
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

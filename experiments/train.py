@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Sequence
 
 from experiments.cli import add_device_args, device_args, run_guarded
-from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
                            validate_config)
@@ -38,7 +38,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=5, help="chunks between checkpoints")
     p.add_argument("--seed", type=int, default=0, help="base random seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an LDSCConfig field, e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
+                   help="override a config field (agent fields need no agent. prefix), e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
@@ -59,7 +59,7 @@ def run_settings(args: argparse.Namespace):
     if not is_fresh(out):
         raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
                        "that run or choose another --out")
-    config = apply_overrides(LDSCConfig(method=args.method, map=args.map, tree=args.tree), args.set)
+    config = apply_overrides(ExperimentConfig(method=args.method, map=args.map, tree=args.tree), args.set)
     spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
                    chunk_steps=args.chunk_steps, eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,

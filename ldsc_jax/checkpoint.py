@@ -28,14 +28,16 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 import envs_mjx
-from ldsc_jax.agents.config import LDSCConfig, config_from_dict, config_to_dict
+from ldsc_jax.agents.config import ExperimentConfig, config_from_dict, config_to_dict
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.tree import resolve_tree_path
 
-# The layout of a run's files (config.json, the checkpoint's state and meta). Runs of another
-# format cannot be resumed or inspected: their state has other fields. Format 1 (no "format"
-# key) is every run written before the learning fixes of issue 13.
-RUN_FORMAT = 2
+# The layout of a run's files (config.json, the checkpoint's state and meta). Format 1 (no
+# "format" key) is every run written before the learning fixes of issue 13: its state has other
+# fields, so it cannot be resumed or inspected. Format 2 has this state and a flat config (the
+# experiment's fields among the agent's), which `config_from_dict` reads.
+RUN_FORMAT = 3
+READABLE_FORMATS = (2, 3)
 
 
 class DamagedCheckpointError(ValueError):
@@ -53,16 +55,17 @@ class FormatError(ValueError):
 
 
 def check_format(found: Any, where: str) -> None:
-    """Raise FormatError unless `found` (a config.json's or a meta's "format") is RUN_FORMAT."""
-    if found == RUN_FORMAT:
+    """Raise FormatError unless `found` (a config.json's or a meta's "format") is readable."""
+    if found in READABLE_FORMATS:
         return
     version = "format 1 (written before version markers)" if found is None else f"format {found!r}"
-    raise FormatError(f"{where}: this run is in run {version}, but this ldsc-jax reads run format {RUN_FORMAT} "
+    readable = " and ".join(map(str, READABLE_FORMATS))
+    raise FormatError(f"{where}: this run is in run {version}, but this ldsc-jax reads run formats {readable} "
                       "(its agent state has other fields); start a new run, or resume this one with the "
                       "ldsc-jax version that wrote it")
 
 
-def run_meta(config: LDSCConfig, run: dict[str, Any], chunk: int, wall_s: float) -> dict[str, Any]:
+def run_meta(config: ExperimentConfig, run: dict[str, Any], chunk: int, wall_s: float) -> dict[str, Any]:
     """A checkpoint's meta: the format, the config, the run settings, progress, and the map and
     tree files themselves, so a checkpoint can be inspected or resumed on a machine that lacks them."""
     tree = resolve_tree_path(config.tree, Path(config.map).stem) if get_method(config.method).uses_tree else None
@@ -71,7 +74,7 @@ def run_meta(config: LDSCConfig, run: dict[str, Any], chunk: int, wall_s: float)
                 tree_json=Path(tree).read_text() if tree else None)
 
 
-def read_run_config(meta: dict[str, Any], where: str) -> LDSCConfig:
+def read_run_config(meta: dict[str, Any], where: str) -> ExperimentConfig:
     """The config recorded by `run_meta`, its map and tree written to a scratch folder when this
     machine lacks them; FormatError for a run of another format."""
     check_format(meta.get("format"), where)

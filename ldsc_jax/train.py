@@ -1,6 +1,6 @@
 """Training: all seeds vmapped, one compiled `lax.scan` per chunk, structural work between chunks.
 
-    trainer = make_train(LDSCConfig(map="point_maze"), n_seeds=8)
+    trainer = make_train(ExperimentConfig(map="point_maze"), n_seeds=8)
     state = trainer.init(jax.random.PRNGKey(0))
     state, episodes = trainer.train_chunk(state)        # all seeds advance chunk_steps env steps
     report = trainer.evaluate(state)                    # greedy, noise-free, per seed
@@ -23,7 +23,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 import envs_mjx
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
@@ -57,7 +57,7 @@ class Trainer:
     `devices`: how many devices share the seeds (None: every device; fewer when that count
     does not divide n_seeds, see `sharding.devices_for`)."""
 
-    def __init__(self, config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None):
+    def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None):
         self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
         self.devices = devices_for(n_seeds, devices)
         self.mesh = seed_mesh(self.devices)
@@ -65,7 +65,7 @@ class Trainer:
         self.method = get_method(config.method)
         self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
         self.tree = load_env_tree(self.env, config.tree) if self.method.uses_tree else None
-        self.agent: Agent = LDSC(config, self.env, self.tree) if self.method.skill_chaining \
+        self.agent: Agent = LDSC(config.agent, self.env, self.tree, config.method) if self.method.skill_chaining \
             else OptionCritic(config.option_critic, self.env)
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
@@ -230,6 +230,6 @@ class Trainer:
                     xy=xy, option=option, subgoal=subgoal)
 
 
-def make_train(config: LDSCConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None) -> Trainer:
+def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use)."""
     return Trainer(config, n_seeds, chunk_steps, devices)

@@ -93,9 +93,9 @@ def check_transfer(new_trainer, old_trainer) -> None:
     key = jax.random.PRNGKey(0)
     shapes = lambda agent: [(x.shape[:1] + x.shape[2:]) for x in jax.tree.leaves(jax.eval_shape(agent.init, key).learners)]
     if shapes(new_trainer.agent) != shapes(old_trainer.agent):
-        raise TransferError(f"the option learners' networks differ (ddpg.hidden {list(old_trainer.config.ddpg.hidden)} "
-                            f"in the checkpoint, {list(new_trainer.config.ddpg.hidden)} here); use the same ddpg settings")
-    old_c, new_c = old_trainer.config.example_capacity, new_trainer.config.example_capacity
+        raise TransferError(f"the option learners' networks differ (ddpg.hidden {list(old_trainer.config.agent.ddpg.hidden)} "
+                            f"in the checkpoint, {list(new_trainer.config.agent.ddpg.hidden)} here); use the same ddpg settings")
+    old_c, new_c = old_trainer.config.agent.example_capacity, new_trainer.config.agent.example_capacity
     if old_c != new_c:
         raise TransferError(f"example_capacity differs ({old_c} in the checkpoint, {new_c} here); "
                             f"set --set example_capacity={old_c} to reuse its classifiers")

@@ -11,7 +11,7 @@ import pytest
 
 import envs_mjx
 from ldsc_jax.agents import options as opt
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig, LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, load_env_tree, map_subgoals
 from ldsc_jax.checkpoint import Checkpoints
 from ldsc_jax.learners.ddpg import DDPGConfig
@@ -22,11 +22,11 @@ DATA = Path(__file__).parent / "data"
 TINY = dict(map=str(DATA / "tiny_room.toml"), tree=str(DATA / "tiny_room_tree.json"))
 
 
-def small_config(**kw) -> LDSCConfig:
+def small_config(**kw) -> ExperimentConfig:
     """Small networks and buffers so that a CPU learns the tiny room in seconds."""
     base = dict(TINY, replay_capacity=20_000, smdp_capacity=2_000, ddpg=DDPGConfig(hidden=(64, 64)))
     base.update(kw)
-    return LDSCConfig(**base)
+    return ExperimentConfig.of(**base)
 
 
 def tree_of(name):
@@ -47,14 +47,14 @@ def walk(agent, env, task, *events):
 
 def test_subgoal_mask_follows_the_plans_and_falls_back_off_them():
     env, tree = tree_of("tunnel")   # subgoals: checkpoint, key1, key2, goal
-    agent = LDSC(LDSCConfig(map="tunnel"), env, tree)
+    agent = LDSC(LDSCConfig(), env, tree)
     m = lambda *events: walk(agent, env, 0, *events)
     assert m() == [True, False, False, False]                             # root -> checkpoint
     assert m(["checkpoint"]) == [False, True, True, False]               # key1 or key2
     assert m(["checkpoint"], ["key1"]) == [False, False, True, True]     # key2 or goal
     assert m(["checkpoint"], ["key2"]) == [False, True, False, False]    # key2 taken first -> key1
     env, tree = tree_of("e_maze")
-    agent = LDSC(LDSCConfig(map="e_maze"), env, tree)
+    agent = LDSC(LDSCConfig(), env, tree)
     assert walk(agent, env, 0) == [True, True, False]
     # Both keys in one step breaks both plans: the map's own rules decide (the goal is ready).
     assert walk(agent, env, 0, ["key1", "key2"]) == [False, False, True]
@@ -63,7 +63,7 @@ def test_subgoal_mask_follows_the_plans_and_falls_back_off_them():
 def test_each_task_follows_its_own_plans_and_detours_are_allowed():
     env = envs_mjx.make(str(DATA / "two_task_room.toml"))
     tree = load_env_tree(env, str(DATA / "two_task_room_tree.json"))
-    agent = LDSC(LDSCConfig(map=str(DATA / "two_task_room.toml")), env, tree)   # subgoals: key, goal
+    agent = LDSC(LDSCConfig(), env, tree)   # subgoals: key, goal
     assert agent.T == 2 and agent.follow_plan and agent.task_input == 2
     assert walk(agent, env, 0) == [False, True]                  # task 0: straight to the goal
     assert walk(agent, env, 0, ["key"]) == [False, True]         # the key is a detour, not a breach
@@ -85,7 +85,7 @@ def test_more_subgoals_than_the_node_table_allows():
     plan = [f"s{i}" for i in range(n)]
     tree = parse_tree({"format": FORMAT_VERSION, "map": env.name, "subgoals": {},
                        "tasks": [{"instruction": "all", "plans": [plan]}]}, map_subgoals(env))
-    agent = LDSC(LDSCConfig(map="many"), env, tree)
+    agent = LDSC(LDSCConfig(), env, tree)
     assert agent.plans.shape == (1, 1, n) and agent.tree_subgoals.all()
     state, info = jax.eval_shape(agent.step, jax.eval_shape(agent.init, jax.random.PRNGKey(0)))
     assert state.options.trained.shape == (n, agent.O)
@@ -104,14 +104,16 @@ def test_dsc_on_a_one_subgoal_map_is_ldsc_on_its_one_plan_tree():
 
 def test_dsc_and_ddpg_pursue_only_the_final_goal():
     env = envs_mjx.make("point_maze")
-    dsc = LDSC(LDSCConfig(method="dsc"), env, None)
+    dsc = LDSC(LDSCConfig(), env, None, "dsc")
     for events in ([], [["key"]], [["key"], ["remote"]], [["remote", "key"]]):
         assert walk(dsc, env, 0, *events) == [False, False, True]
     assert dsc.O == 5 and dsc.tree_subgoals.tolist() == [False, False, True]
-    ddpg = LDSC(LDSCConfig(method="ddpg"), env, None)
+    ddpg = LDSC(LDSCConfig(), env, None, "ddpg")
     assert ddpg.O == 1
     with pytest.raises(ValueError, match="method"):
-        LDSCConfig(method="ppo")
+        ExperimentConfig(method="ppo")
+    with pytest.raises(ValueError, match="own agent"):
+        LDSC(LDSCConfig(), env, None, "option_critic")
 
 
 def train_logs(config, seeds=2, chunks=12, chunk_steps=500, key=0):
@@ -126,13 +128,12 @@ def train_logs(config, seeds=2, chunks=12, chunk_steps=500, key=0):
     return trainer, state, {f: cat(f) for f in ("seed", "success", "episode_steps")}
 
 
-def open_room_config(**kw) -> LDSCConfig:
+def open_room_config(**kw) -> ExperimentConfig:
     """small_config for the learning tests: the critic without DSC's L2 (weight decay 1e-2, the
     default). Over 16 seeds (docs/RESULTS.md) this room's short budget is then learned by LDSC
     (10,000 steps) on 15 seeds and by flat DDPG (6,000 steps) on 15 (greedy success >= 90%;
     all 16 clearly improve), against 12 and 12 with the L2."""
-    config = small_config(**kw)
-    return dataclasses.replace(config, ddpg=dataclasses.replace(config.ddpg, critic_weight_decay=0.0))
+    return small_config(**{"ddpg": DDPGConfig(hidden=(64, 64), critic_weight_decay=0.0), **kw})
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +168,7 @@ def tiny_agent():
     """One seed's LDSC on the tiny room, with a state after 300 training steps."""
     config = small_config(gamma=0.9, option_init_q=-3.0)
     env = envs_mjx.make(config.map)
-    agent = LDSC(config, env, load_env_tree(env, config.tree))
+    agent = LDSC(config.agent, env, load_env_tree(env, config.tree))
     state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     run = jax.jit(lambda s: jax.lax.scan(lambda s, _: agent.step(s), s, None, length=300)[0])
     return agent, run(state)
@@ -307,7 +308,7 @@ def test_a_new_option_takes_its_first_steps_on_its_own_data(tiny_agent):
 
 def test_the_trainer_fills_one_seeds_new_option_and_leaves_the_other_seeds_alone(tiny_agent):
     agent, state = tiny_agent
-    trainer = make_train(agent.config, 3, chunk_steps=10, devices=1)
+    trainer = make_train(dataclasses.replace(small_config(), agent=agent.config), 3, chunk_steps=10, devices=1)
     pending = jax.jit(agent.structural_update)(trained_goal_option(agent, state))   # (0, 1) waits for its data
     batch = jax.tree.map(lambda a, b: jnp.stack([a, b, a]), state, pending)        # only seed 1 has work
     filled = trainer._fill(jax.tree.map(jnp.copy, batch))
@@ -326,7 +327,7 @@ def replay_numbers(buf):
 
 def test_exploration_schedules_scale_with_the_run():
     from ldsc_jax.runs import RunSpec, with_schedule_budget
-    config = with_schedule_budget(LDSCConfig(map="key_room"), RunSpec(episodes=120))
+    config = with_schedule_budget(ExperimentConfig(map="key_room"), RunSpec(episodes=120)).agent
     assert config.schedule_steps == 120 * 150
     ddpg_c, option_c, subgoal_c = config.scaled_learners()
     f = 18_000 / 200_000
@@ -334,4 +335,4 @@ def test_exploration_schedules_scale_with_the_run():
     assert subgoal_c.eps_linear_steps == round(150 * f)
     np.testing.assert_allclose([ddpg_c.eps_decay, ddpg_c.eps_decay_option], [1e-5 / f, 2e-5 / f])
     assert LDSCConfig().scaled_learners()[1].eps_linear_steps == 50_000       # unscaled: DSC's numbers
-    assert with_schedule_budget(LDSCConfig(schedule_steps=5), RunSpec()).schedule_steps == 5
+    assert with_schedule_budget(ExperimentConfig.of(schedule_steps=5), RunSpec()).agent.schedule_steps == 5

@@ -1,6 +1,7 @@
 """Command-line programs: train/resume, the sweep's files and refusals, the benchmark."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ from experiments import sweep as sweep_mod
 from experiments import train as train_mod
 from ldsc_jax import runs
 from ldsc_jax.agents import config as config_io
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.runs import sweep as sweep_lib
 from ldsc_jax.train import make_train
 
@@ -79,7 +80,7 @@ def test_runs_of_another_format_are_refused_with_exit_2(finished_sweep, tmp_path
     (old / "config.json").write_text(json.dumps(saved))
     assert train_mod.main(["--out", str(old), "--resume", "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert "format 1" in err and f"reads run format {RUN_FORMAT}" in err and "Traceback" not in err
+    assert "format 1" in err and "reads run formats 2 and 3" in err and "Traceback" not in err
     # The checkpoint's own meta is checked too (inspect and --init-from read only that).
     for meta in (old / "checkpoints").glob("*/meta/metadata"):
         meta.write_text(json.dumps({**json.loads(meta.read_text()), "format": 99}))
@@ -112,10 +113,25 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     # A half-written chunk after the last checkpoint is dropped and regenerated.
     with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
         f.write(json.dumps({"chunk": 99, "seed": 0}) + "\n")
+    shutil.copytree(tmp_path / "b", tmp_path / "c")
     resumed = runs.run(config, spec, tmp_path / "b", resume=True, progress=False)
     assert resumed["final_eval"] == straight["final_eval"]
     assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
     assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "b" / "episodes.jsonl").read_text()
+    # A run written in format 2 (one flat config) resumes from the command line to the same results.
+    _as_format_2(tmp_path / "c")
+    from experiments import inspect as inspect_mod
+    assert inspect_mod.main([str(tmp_path / "c")]) == 0
+    assert train_mod.main(["--out", str(tmp_path / "c"), "--resume", "--no-progress"]) == 0
+    assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
+
+
+def _as_format_2(run_dir):
+    """Rewrite a run's config.json and checkpoint metas as run format 2 wrote them."""
+    flat = lambda c: {k: v for k, v in c.items() if k != "agent"} | c["agent"]
+    for path in [run_dir / "config.json", *(run_dir / "checkpoints").glob("*/meta/metadata")]:
+        saved = json.loads(path.read_text())
+        path.write_text(json.dumps({**saved, "format": 2, "config": flat(saved["config"])}))
 
 
 @pytest.mark.parametrize("argv, phrase", [
@@ -163,15 +179,23 @@ def test_config_file_and_overrides_resolve(tmp_path):
     paper = sweep_lib.PRESETS["paper"]
     assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
     config = config_io.apply_overrides(sweep_lib.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
-    assert config.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
+    assert config.agent.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
     assert config_io.config_from_dict(config_io.config_to_dict(config)) == config
+    # Agent fields need no prefix; experiment fields are the experiment's.
+    both = config_io.apply_overrides(config, ["agent.gestation=4", "time_limit=90", "option_critic.n_options=3"])
+    assert (both.agent.gestation, both.time_limit, both.option_critic.n_options) == (4, 90, 3)
+    with pytest.raises(config_io.OverrideError, match="unknown field 'gestaton'.*gestation.*time_limit"):
+        config_io.apply_overrides(config, ["gestaton=4"])
     # A config saved before a field existed resumes with the value it was trained with.
     saved = config_io.config_to_dict(config)
-    del saved["global_noise_every_step"]
-    assert config.global_noise_every_step and not config_io.config_from_dict(saved).global_noise_every_step
+    del saved["agent"]["global_noise_every_step"]
+    assert config.agent.global_noise_every_step and not config_io.config_from_dict(saved).agent.global_noise_every_step
     # A removed field that older runs saved is dropped on load.
-    saved["ddpg"]["gamma"] = 0.99
-    assert config_io.config_from_dict(saved).ddpg == config.ddpg
+    saved["agent"]["ddpg"]["gamma"] = 0.99
+    assert config_io.config_from_dict(saved).agent.ddpg == config.agent.ddpg
+    # Run format 2 saved one flat dict: the experiment's fields among the agent's.
+    flat = {k: v for k, v in saved.items() if k != "agent"} | saved["agent"]
+    assert config_io.config_from_dict(flat) == config_io.config_from_dict(saved)
 
 
 def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
@@ -184,7 +208,7 @@ def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
     with pytest.raises(ValueError, match="unknown method 'ppo': choose from ldsc, dsc, ddpg, option_critic"):
         get_method("ppo")
     for name, method in METHODS.items():
-        trainer = make_train(LDSCConfig(method=name, map="u_maze", tree=None), 1)
+        trainer = make_train(ExperimentConfig(method=name, map="u_maze", tree=None), 1)
         assert trainer.method is method and isinstance(trainer.agent, LDSC if method.skill_chaining else OptionCritic)
         assert (trainer.tree is not None) == method.uses_tree
         if method.skill_chaining:

@@ -211,7 +211,7 @@ def test_generated_tree_trains(tmp_path, capsys):
     import jax
     import numpy as np
     from pathlib import Path
-    from ldsc_jax.agents.config import LDSCConfig
+    from ldsc_jax.agents.config import ExperimentConfig
     from ldsc_jax.learners.ddpg import DDPGConfig
     from ldsc_jax.train import make_train
 
@@ -220,8 +220,8 @@ def test_generated_tree_trains(tmp_path, capsys):
     reply.write_text('{"plans": [["reach the red ball"]]}')
     out = tmp_path / "tree.json"
     assert llm.main([str(layout), "--reply", str(reply), "--out", str(out)]) == 0, capsys.readouterr().err
-    config = LDSCConfig(map=str(layout), tree=str(out), replay_capacity=2000, smdp_capacity=200,
-                        ddpg=DDPGConfig(hidden=(32, 32)))
+    config = ExperimentConfig.of(map=str(layout), tree=str(out), replay_capacity=2000, smdp_capacity=200,
+                                 ddpg=DDPGConfig(hidden=(32, 32)))
     trainer = make_train(config, n_seeds=2, chunk_steps=150)
     state, log = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0)))
     assert trainer.tree.metadata["raw_reply"] == reply.read_text()

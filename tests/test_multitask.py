@@ -12,7 +12,7 @@ import pytest
 import envs_mjx
 from experiments import train as train_mod
 from ldsc_jax import runs
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig, LDSCConfig
 from ldsc_jax.agents.ldsc import LDSC, load_env_tree
 from ldsc_jax.checkpoint import Checkpoints, run_meta
 from ldsc_jax.learners.ddpg import DDPGConfig
@@ -24,11 +24,11 @@ TREE = str(DATA / "two_task_room_tree.json")
 CHUNKS, CHUNK = 20, 500
 
 
-def two_task_config(**kw) -> LDSCConfig:
+def two_task_config(**kw) -> ExperimentConfig:
     base = dict(map=ROOM, tree=TREE, replay_capacity=20_000, smdp_capacity=2_000, ddpg=DDPGConfig(hidden=(64, 64)),
                 schedule_steps=CHUNKS * CHUNK)
     base.update(kw)
-    return LDSCConfig(**base)
+    return ExperimentConfig.of(**base)
 
 
 @pytest.fixture(scope="module")
@@ -101,11 +101,11 @@ def test_task_schedules():
     keys = jax.random.split(key, 200)
     draw = lambda agent, episodes, stage: np.asarray(jax.vmap(agent.draw_task, (0, 0, None))(
         keys, jnp.asarray(episodes, jnp.int32), jnp.int32(stage)))
-    uniform = LDSC(two_task_config(), env, tree)
+    uniform = LDSC(two_task_config().agent, env, tree)
     assert set(draw(uniform, np.zeros(200), 0)) == {0, 1}
-    robin = LDSC(two_task_config(task_schedule="round_robin"), env, tree)
+    robin = LDSC(two_task_config(task_schedule="round_robin").agent, env, tree)
     assert draw(robin, np.arange(200), 0).tolist() == [i % 2 for i in range(200)]
-    curriculum = LDSC(two_task_config(task_schedule="curriculum", curriculum_threshold=0.8), env, tree)
+    curriculum = LDSC(two_task_config(task_schedule="curriculum", curriculum_threshold=0.8).agent, env, tree)
     assert set(draw(curriculum, np.zeros(200), 0)) == {0}              # stage 0: the first task only
     assert set(draw(curriculum, np.zeros(200), 1)) == {0, 1}           # then the first two
     stage = lambda ema, st: int(curriculum.curriculum_stage(jnp.asarray(ema), jnp.int32(st)))

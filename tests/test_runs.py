@@ -14,7 +14,7 @@ import pytest
 from experiments import inspect as inspect_mod
 from experiments import train as train_mod
 from ldsc_jax import runs
-from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.checkpoint import Checkpoints
 from ldsc_jax.runs.lock import LOCK_NAME
 
@@ -27,7 +27,7 @@ ARGS = ["--method", "ddpg", "--map", str(DATA / "tiny_room.toml"), "--seeds", "2
 
 
 def config_and_spec():
-    config = apply_overrides(LDSCConfig(method="ddpg", map=str(DATA / "tiny_room.toml"), tree=None), SMALL)
+    config = apply_overrides(ExperimentConfig(method="ddpg", map=str(DATA / "tiny_room.toml"), tree=None), SMALL)
     spec = runs.RunSpec(seeds=2, episodes=1000, max_steps=400, chunk_steps=100, eval_every=2, eval_episodes=1,
                         checkpoint_every=1)
     return config, spec

@@ -1,5 +1,7 @@
-"""Configuration of the LDSC agent and its training loop (frozen dataclasses), their JSON form
-(`config_to_dict` / `config_from_dict`) and command-line overrides (`apply_overrides`)."""
+"""Configuration (frozen dataclasses): what a run trains (`ExperimentConfig`: method, map, tree,
+episode length) and the agents' own settings (`LDSCConfig` for ldsc, dsc and ddpg;
+`OptionCriticConfig`); their JSON form (`config_to_dict` / `config_from_dict`) and
+command-line overrides (`apply_overrides`)."""
 
 from __future__ import annotations
 
@@ -29,10 +31,6 @@ class LDSCConfig:
     code (shared/reference/DSC_NOTES.md); docs/ALGORITHM.md lists every choice.
     """
 
-    method: str = "ldsc"             # a name of ldsc_jax.agents.methods.METHODS: ldsc, dsc, ddpg, option_critic
-    map: str = "point_maze"          # shipped map name or layout-file path
-    tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
-    time_limit: int | None = None    # episode length override (None: the map's own)
     max_options: int = 4             # learned options per subgoal (goal option + chain), besides the global one
     option_timeout: int = 100        # T0: steps before a learned option times out (DSC-ICLR)
     global_option_steps: int = 1     # the global option acts for one step (Algorithm 1: T = 1)
@@ -66,11 +64,8 @@ class LDSCConfig:
     option_dqn: DQNConfig = DQNConfig()
     subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=150)  # at DSC's scale: a quarter of 200 episodes x ~3 decisions
     classifier: ClassifierConfig = ClassifierConfig()
-    option_critic: OptionCriticConfig = OptionCriticConfig()   # used by method="option_critic"
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"LDSCConfig.method must be one of {', '.join(METHODS)}, got {self.method!r}")
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
                      "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
             value = getattr(self, name)
@@ -121,6 +116,37 @@ class LDSCConfig:
         return ddpg, stretch(self.option_dqn), stretch(self.subgoal_dqn)
 
 
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """What one run trains: a method on a map (with a subgoal tree for LDSC), and the agents'
+    settings. The agent of ldsc, dsc and ddpg reads `agent`, Option-Critic's `option_critic`."""
+
+    method: str = "ldsc"             # a name of ldsc_jax.agents.methods.METHODS: ldsc, dsc, ddpg, option_critic
+    map: str = "point_maze"          # shipped map name or layout-file path
+    tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
+    time_limit: int | None = None    # episode length override (None: the map's own)
+    agent: LDSCConfig = LDSCConfig()
+    option_critic: OptionCriticConfig = OptionCriticConfig()
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"ExperimentConfig.method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.time_limit is not None and (not isinstance(self.time_limit, int) or isinstance(self.time_limit, bool)
+                                            or self.time_limit < 1):
+            raise ValueError(f"ExperimentConfig.time_limit must be a positive integer or null, got {self.time_limit!r}")
+
+    @classmethod
+    def of(cls, **fields) -> "ExperimentConfig":
+        """An experiment from flat fields: its own (method, map, tree, time_limit, option_critic)
+        and any of `LDSCConfig`'s, e.g. `ExperimentConfig.of(map="key_room", gestation=3)`."""
+        own = {f.name for f in dataclasses.fields(cls)} - {"agent"}
+        agent = {k: v for k, v in fields.items() if k not in own}
+        unknown = set(agent) - {f.name for f in dataclasses.fields(LDSCConfig)}
+        if unknown:
+            raise TypeError(f"ExperimentConfig.of: unknown fields {', '.join(sorted(unknown))}")
+        return cls(**{k: v for k, v in fields.items() if k in own}, agent=LDSCConfig(**agent))
+
+
 # ---------------------------------------------------------------- JSON form and overrides
 
 # Fields added after run format 2 began, with the values that reproduce the runs written before
@@ -128,41 +154,61 @@ class LDSCConfig:
 LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
-_SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig,
-             "option_critic": OptionCriticConfig}
+_SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
+# Run format 2 kept one flat LDSCConfig that also held these (now ExperimentConfig's own fields).
+_EXPERIMENT_FIELDS = ("method", "map", "tree", "time_limit", "option_critic")
 
 
 class OverrideError(ValueError):
     """A `--set KEY=VALUE` that names no field or gives a value of the wrong type."""
 
 
-def config_to_dict(config: LDSCConfig) -> dict[str, Any]:
+def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The config as JSON-ready nested dicts (what config.json and checkpoints keep)."""
     return dataclasses.asdict(config)
 
 
-def config_from_dict(data: dict[str, Any]) -> LDSCConfig:
-    """The config saved by `config_to_dict` (also by older runs of the same format)."""
-    kwargs = dict(LEGACY_VALUES)
-    for key, value in data.items():
-        if key in _SECTIONS:
-            removed = REMOVED_FIELDS.get(key, ())
-            value = _SECTIONS[key](**{k: tuple(v) if isinstance(v, list) else v
-                                      for k, v in value.items() if k not in removed})
-        kwargs[key] = value
-    return LDSCConfig(**kwargs)
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """The config saved by `config_to_dict`, or by a run of format 2 (one flat dict, with the
+    experiment's fields among the agent's)."""
+    data = dict(data)
+    if "agent" not in data:                          # run format 2
+        data["agent"] = {k: v for k, v in data.items() if k not in _EXPERIMENT_FIELDS}
+        data = {k: v for k, v in data.items() if k in _EXPERIMENT_FIELDS or k == "agent"}
+    agent = dict(LEGACY_VALUES)
+    for key, value in data["agent"].items():
+        agent[key] = _section(key, value) if key in _SECTIONS else value
+    oc = data.get("option_critic")
+    return ExperimentConfig(**{k: v for k, v in data.items() if k not in ("agent", "option_critic")},
+                            agent=LDSCConfig(**agent),
+                            option_critic=OptionCriticConfig(**_plain(oc)) if oc is not None else OptionCriticConfig())
 
 
-def apply_overrides(config, overrides: Sequence[str]):
+def _section(key: str, value: dict[str, Any]):
+    removed = REMOVED_FIELDS.get(key, ())
+    return _SECTIONS[key](**{k: v for k, v in _plain(value).items() if k not in removed})
+
+
+def _plain(value: dict[str, Any]) -> dict[str, Any]:
+    """JSON lists back to the tuples the frozen configs hold."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+
+
+def apply_overrides(config: ExperimentConfig, overrides: Sequence[str]) -> ExperimentConfig:
     """`key=value` or `section.key=value` (e.g. `ddpg.actor_lr=3e-4`) applied to a frozen config;
-    OverrideError (naming the item) for an unknown field or a value of the wrong type."""
+    OverrideError (naming the item) for an unknown field or a value of the wrong type. The
+    agent's fields need no `agent.` prefix: `gestation=3` is `agent.gestation=3`."""
+    own = {f.name for f in dataclasses.fields(config)}
     for item in overrides:
         if "=" not in item:
             raise OverrideError(f"--set {item!r}: expected KEY=VALUE, e.g. --set gestation=3")
         key, raw = item.split("=", 1)
         value = _json_or_text(raw)
+        parts = key.split(".")
+        if parts[0] not in own:
+            parts = ["agent", *parts]
         try:
-            config = _replace_path(config, key.split("."), tuple(value) if isinstance(value, list) else value, item)
+            config = _replace_path(config, parts, tuple(value) if isinstance(value, list) else value, item)
         except OverrideError:
             raise
         except (TypeError, ValueError) as err:
@@ -173,6 +219,8 @@ def apply_overrides(config, overrides: Sequence[str]):
 def _replace_path(obj, parts: list[str], value, item: str):
     names = {f.name for f in dataclasses.fields(obj)}
     if parts[0] not in names:
+        if isinstance(obj, LDSCConfig):       # reached through the implicit `agent.`: list both levels
+            names |= {f.name for f in dataclasses.fields(ExperimentConfig)} - {"agent"}
         raise OverrideError(f"--set {item!r}: unknown field {parts[0]!r}; fields are {', '.join(sorted(names))}")
     if len(parts) > 1:
         child = getattr(obj, parts[0])

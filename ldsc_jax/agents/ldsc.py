@@ -146,6 +146,7 @@ def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
 class LDSC:
     """Builds the pure functions of one configuration: `init`, `step` and the structural work.
 
+    `method` is a name of the registry (ldsc_jax.agents.methods) whose agent this is.
     The baselines reuse the same machinery: `method="dsc"` has a single subgoal, the task's
     final goal (no LLM tree; the subgoal flags stay in the observation), so one skill chain
     grows backwards from it; `method="ddpg"` has only the final goal's global option, i.e.
@@ -156,11 +157,15 @@ class LDSC:
     tree edges, and options, being per subgoal, are shared by every task.
     """
 
-    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None):
+    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc"):
         self.config, self.env, self.tree = config, env, tree
         self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
         self.S = env.n_subgoals
-        self.method = get_method(config.method)
+        self.method = get_method(method)
+        if not self.method.skill_chaining:
+            raise ValueError(f"method {method!r} has its own agent, not LDSC")
+        if self.method.uses_tree and tree is None:
+            raise ValueError(f"method {method!r} needs a subgoal tree")
         self.O = 1 + config.max_options if self.method.learned_options else 1
         if self.method.uses_tree:
             plans, self.tree_subgoals = tree.plan_arrays()

@@ -1,7 +1,7 @@
 """The run library: what `python -m experiments.train`, `sweep` and `inspect` call.
 
     from ldsc_jax.runs import RunSpec, run, load
-    summary = run(LDSCConfig(map="key_room"), RunSpec(seeds=4, episodes=100), Path("runs/kr"))
+    summary = run(ExperimentConfig(map="key_room"), RunSpec(seeds=4, episodes=100), Path("runs/kr"))
     trainer, state, meta = load(Path("runs/kr"))
 
 Modules: `spec` (RunSpec, BadInput), `loop` (one run into a folder: chunks, logs, evaluations,

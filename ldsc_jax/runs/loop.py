@@ -24,7 +24,7 @@ from typing import Any, Iterator
 import jax
 import numpy as np
 
-from ldsc_jax.agents.config import LDSCConfig, config_to_dict
+from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import (RUN_FORMAT, Checkpoints, DamagedCheckpointError, FormatError, check_format,
                                  run_meta, short_reason)
@@ -76,7 +76,7 @@ def is_fresh(out: Path) -> bool:
     return True
 
 
-def run(config: LDSCConfig, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
         stop_after_chunks: int | None = None, desc: str | None = None,
         devices: int | None = None) -> dict[str, Any]:
     """Train (or resume) one run into `out`; returns the summary. `devices`: how many

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ldsc_jax.agents.config import LDSCConfig, config_from_dict
+from ldsc_jax.agents.config import ExperimentConfig, config_from_dict
 from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, read_run_config,
                                  short_reason)
 from ldsc_jax.runs.spec import BadInput, RunSpec
@@ -32,7 +32,7 @@ def check_checkpoint(path: Path, flag: str) -> None:
                        "interrupted run (it holds checkpoints/)")
 
 
-def load_run_config(out: Path) -> tuple[LDSCConfig, RunSpec]:
+def load_run_config(out: Path) -> tuple[ExperimentConfig, RunSpec]:
     """(config, spec) of the run in `out` from its config.json, or BadInput (unreadable, another
     format, unknown fields)."""
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.agents.methods import get_method
 
 EXIT_BAD_INPUT = 2   # the exit code of every command-line script for a user error
@@ -35,11 +35,12 @@ class RunSpec:
                            "--checkpoint-every must be positive")
 
 
-def with_schedule_budget(config: LDSCConfig, spec: RunSpec) -> LDSCConfig:
+def with_schedule_budget(config: ExperimentConfig, spec: RunSpec) -> ExperimentConfig:
     """`config` with its exploration schedules stretched to the run's step budget (episodes x
     the time limit, at most max_steps), unless it names `schedule_steps` itself."""
     import envs_mjx
-    if config.schedule_steps is not None or not get_method(config.method).skill_chaining:
+    if config.agent.schedule_steps is not None or not get_method(config.method).skill_chaining:
         return config
     time_limit = envs_mjx.make(config.map, time_limit=config.time_limit).time_limit
-    return dataclasses.replace(config, schedule_steps=min(spec.episodes * time_limit, spec.max_steps))
+    budget = min(spec.episodes * time_limit, spec.max_steps)
+    return dataclasses.replace(config, agent=dataclasses.replace(config.agent, schedule_steps=budget))

@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ldsc_jax.agents.config import LDSCConfig, apply_overrides
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
@@ -80,7 +80,7 @@ PRESETS = {
 def run_config(sweep: SweepConfig, map_name: str, method: str):
     """The agent config of one (map, method) run."""
     tree = sweep.tree if get_method(method).uses_tree else None
-    return apply_overrides(LDSCConfig(method=method, map=map_name, tree=tree), sweep.overrides)
+    return apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), sweep.overrides)
 
 
 def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 import envs_mjx
-from ldsc_jax.agents.config import LDSCConfig
+from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.agents.ldsc import load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.runs.spec import BadInput
@@ -16,7 +16,7 @@ from ldsc_jax.runs.spec import BadInput
 POSITIVE = ("lr", "actor_lr", "critic_lr", "batch_size", "tau")
 
 
-def validate_config(config: LDSCConfig) -> None:
+def validate_config(config: ExperimentConfig) -> None:
     """Check every numeric setting and load the map (and the tree of a method that reads one)
     now, so bad input fails before any compile or write (BadInput, or LayoutError/TreeError:
     ValueErrors naming the file and field)."""
