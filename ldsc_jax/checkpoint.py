@@ -148,13 +148,14 @@ class Checkpoints:
                 skipped.append((step, short_reason(err)))
                 continue
             return state, meta, step, skipped
-        raise DamagedCheckpointError(_damaged(self.directory, skipped))
+        raise DamagedCheckpointError(damaged_message(self.directory, skipped))
 
     def close(self) -> None:
         self.manager.close()
 
 
-def _damaged(directory: Path, skipped: list[tuple[int, str]]) -> str:
+def damaged_message(directory: Path, skipped: list[tuple[int, str]]) -> str:
+    """Why no checkpoint of `directory` could be used: none there, or each one's (step, reason)."""
     if not skipped:
         return f"{directory}: no checkpoint found"
     return (f"{directory}: no checkpoint can be read (" + "; ".join(f"step {s}: {r}" for s, r in skipped)

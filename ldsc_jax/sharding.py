@@ -33,6 +33,12 @@ AXIS = "seeds"
 _said: set[tuple[int, int, int]] = set()
 
 
+def is_primary_process() -> bool:
+    """Whether this process writes a run's files (every process of a jax.distributed job runs
+    the same program, which would duplicate the logs; orbax coordinates checkpoint writes itself)."""
+    return jax.process_index() == 0
+
+
 def available_devices() -> int:
     """Devices this program can use: the local ones, or those of every process under jax.distributed."""
     return jax.device_count()

@@ -51,6 +51,14 @@ class EpisodeLog:
         return [{f: getattr(self, f)[i].item() for f in fields} for i in range(len(self.seed))]
 
 
+def nonfinite_parameters(state: Any) -> jax.Array:
+    """Whether any learned parameter of one seed's state (every leaf under a `*params*` field:
+    online and target networks of every learner) is NaN or infinite."""
+    bad = [~jnp.all(jnp.isfinite(leaf)) for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]
+           if jnp.issubdtype(leaf.dtype, jnp.floating) and "params" in jax.tree_util.keystr(path)]
+    return jnp.any(jnp.stack(bad)) if bad else jnp.bool_(False)
+
+
 class Trainer:
     """The compiled programs of one (config, n_seeds, devices): `init`, `train_chunk`, `evaluate`.
 
@@ -75,6 +83,9 @@ class Trainer:
         self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) \
             if self.method.skill_chaining else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
+        self._nonfinite = per_device(jax.vmap(nonfinite_parameters), mesh, seeds, seeds)
+        self._put_seed = jax.jit(lambda state, s, one: jax.tree.map(lambda x, y: x.at[s].set(y), state, one),
+                                 donate_argnums=0)
         self._evaluate_many: dict[int, Any] = {}
         self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
 
@@ -106,12 +117,12 @@ class Trainer:
         self._chunk = self._compiled(self._chunk, self.abstract_state())
         return self.compile_s
 
-    def _compiled(self, program, state):
-        """`program` compiled ahead of time for `state`'s shapes (the time goes to `compile_s`)."""
+    def _compiled(self, program, *args):
+        """`program` compiled ahead of time for the shapes of `args` (the time goes to `compile_s`)."""
         if not hasattr(program, "lower"):
             return program                     # compiled already
         t0 = time.perf_counter()
-        compiled = program.lower(state).compile()
+        compiled = program.lower(*args).compile()
         self.compile_s += time.perf_counter() - t0
         return compiled
 
@@ -148,6 +159,17 @@ class Trainer:
             self._fill = self._compiled(self._fill, state)
             state = self._fill(state)
         return state
+
+    def nonfinite_seeds(self, state: LDSCState) -> np.ndarray:
+        """[seeds] bool: which seeds have a NaN or infinite learned parameter (one host sync)."""
+        self._nonfinite = self._compiled(self._nonfinite, state)
+        return np.asarray(to_host(self._nonfinite(state)))
+
+    def put_seed(self, state: LDSCState, seed: int, one: LDSCState) -> LDSCState:
+        """`state` (donated) with seed `seed` replaced by the one-seed state `one`."""
+        seed = jnp.int32(seed)
+        self._put_seed = self._compiled(self._put_seed, state, seed, one)
+        return self._put_seed(state, seed, one)
 
     def _episodes(self, info: StepInfo, start_steps, start_episodes) -> EpisodeLog:
         info = to_host(info)

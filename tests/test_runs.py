@@ -158,7 +158,7 @@ def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwi
     state, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0)))
     poison = lambda x: x.at[1].set(jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x
     state = state.replace(learners=state.learners.replace(actor_params=jax.tree.map(poison, state.learners.actor_params)))
-    frozen = FrozenSeeds(2)
+    frozen = FrozenSeeds(trainer)
     state = frozen.after_chunk(state, 1)
     assert frozen.at == {1: 1} and frozen.as_json() == {"1": 1}
     kept = jax.tree.map(lambda x: np.asarray(x[1]), state)

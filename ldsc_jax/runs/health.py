@@ -14,35 +14,24 @@ import sys
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ldsc_jax.sharding import to_host
-
-
-def nonfinite_parameters(state: Any) -> jax.Array:
-    """Whether any learned parameter of one seed's state (every leaf under a `*params*` field:
-    online and target networks of every learner) is NaN or infinite."""
-    bad = [~jnp.all(jnp.isfinite(leaf)) for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]
-           if jnp.issubdtype(leaf.dtype, jnp.floating) and "params" in jax.tree_util.keystr(path)]
-    return jnp.any(jnp.stack(bad)) if bad else jnp.bool_(False)
+from ldsc_jax.train import Trainer
 
 
 class FrozenSeeds:
-    """The frozen seeds of a run ({seed: chunk at which it was frozen}) and their kept states."""
+    """The frozen seeds of a run ({seed: chunk at which it was frozen}) and their kept states;
+    the check and the write-back are the trainer's programs (`nonfinite_seeds`, `put_seed`)."""
 
-    def __init__(self, n_seeds: int, frozen: dict[int, int] | None = None, state: Any = None):
-        self.n_seeds = n_seeds
+    def __init__(self, trainer: Trainer, frozen: dict[int, int] | None = None, state: Any = None):
+        self.trainer, self.n_seeds = trainer, trainer.n_seeds
         self.at: dict[int, int] = dict(frozen or {})
         self._kept = {s: jax.tree.map(lambda x: x[s], state) for s in self.at} if state is not None else {}
-        self._check = jax.jit(jax.vmap(nonfinite_parameters))
-        self._put = jax.jit(lambda state, s, one: jax.tree.map(lambda x, y: x.at[s].set(y), state, one),
-                            donate_argnums=0)
 
     def after_chunk(self, state: Any, chunk: int, desc: str | None = None) -> Any:
         """Freeze the seeds whose parameters are no longer finite; put every frozen seed back
         to its kept state."""
-        bad = np.asarray(to_host(self._check(state)))
+        bad = self.trainer.nonfinite_seeds(state)
         for s in np.nonzero(bad)[0]:
             s = int(s)
             if s not in self.at:
@@ -51,7 +40,7 @@ class FrozenSeeds:
                 print(f"{desc + ': ' if desc else ''}seed {s}: parameters became NaN or Inf in chunk {chunk}; "
                       "frozen, left out of the means", file=sys.stderr)
         for s, one in self._kept.items():
-            state = self._put(state, s, one)
+            state = self.trainer.put_seed(state, s, one)
         return state
 
     def keep_rows(self, rows: list[dict]) -> list[dict]:

@@ -34,7 +34,7 @@ from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
 from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
-from ldsc_jax.sharding import to_host
+from ldsc_jax.sharding import is_primary_process, to_host
 from ldsc_jax.train import make_train
 
 LOG_FILES = ("episodes.jsonl", "evals.jsonl", "summary.json", "transfer.json")
@@ -87,7 +87,7 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     resuming = resume and has_checkpoint(out / "checkpoints")
     # Before the lock or any write: a checkpoint whose options do not fit leaves nothing behind.
     old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
-    lock = RunLock(out) if _primary() else contextlib.nullcontext()
+    lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock, interrupt_signals() as signals:
         return _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
                     signals)
@@ -95,11 +95,11 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
 
 def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
          signals) -> dict[str, Any]:
-    if resume and not resuming and _primary():
+    if resume and not resuming and is_primary_process():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
             (out / name).unlink(missing_ok=True)
-    if not resuming and _primary():   # the settings first, atomically: a folder with them can always resume
+    if not resuming and is_primary_process():   # the settings first, atomically: a folder with them can always resume
         _write(out / "config.json", json.dumps({"format": RUN_FORMAT, "config": config_to_dict(config),
                                                  "run": dataclasses.asdict(spec)}, indent=2))
     ckpt = Checkpoints(out / "checkpoints")
@@ -130,10 +130,10 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
         state = trainer.init(jax.random.PRNGKey(spec.base_seed))
         if old_trainer is not None:
             state, transfer = init_from(trainer, state, Path(spec.init_from), old_trainer)
-            if _primary():
+            if is_primary_process():
                 _write(out / "transfer.json", json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
     signals.last_checkpoint = chunk if resuming else None
-    frozen = FrozenSeeds(spec.seeds, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if resuming else None,
+    frozen = FrozenSeeds(trainer, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if resuming else None,
                          state)
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
@@ -191,7 +191,7 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
                    train_wall_s=wall, compile_s=compile_s(), frozen_seeds=frozen.as_json(), final_eval=final)
     if get_method(config.method).skill_chaining:
         summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
-    if _primary():
+    if is_primary_process():
         _write(out / "summary.json", json.dumps(summary, indent=2))
     return summary
 
@@ -228,7 +228,7 @@ def _save(ckpt: Checkpoints, chunk: int, state, meta: dict, signals) -> None:
 
 
 def _append(path: Path, rows: list[dict], ckpt: Checkpoints) -> None:
-    if not _primary():
+    if not is_primary_process():
         return
     try:
         logs.append_rows(path, rows)
@@ -281,12 +281,6 @@ def interrupt_signals() -> Iterator[_Signals]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-
-
-def _primary() -> bool:
-    """Whether this process writes the logs (all of them do under jax.distributed, which
-    would duplicate rows; orbax coordinates the checkpoint writes itself)."""
-    return jax.process_index() == 0
 
 
 def _progress(enabled: bool, total: int, name: str):

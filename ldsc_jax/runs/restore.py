@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from ldsc_jax.agents.config import ExperimentConfig, config_from_dict
-from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, read_run_config,
-                                 short_reason)
+from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, damaged_message,
+                                 read_run_config, short_reason)
 from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.train import Trainer, make_train
 from ldsc_jax.transfer import TransferError, check_transfer, graft_options
@@ -99,8 +99,7 @@ def load(path: Path, step: int | None = None):
         ckpt.close()
     if not skipped:
         raise FileNotFoundError(f"{path}: no checkpoint found (expected a run directory or its checkpoints/)")
-    raise DamagedCheckpointError(f"{checkpoint_dir(path)}: no checkpoint can be read ("
-                                 + "; ".join(f"step {s}: {r}" for s, r in skipped) + ")")
+    raise DamagedCheckpointError(damaged_message(checkpoint_dir(path), skipped))
 
 
 def check_init_from(trainer: Trainer, path: Path) -> Trainer:

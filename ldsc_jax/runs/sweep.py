@@ -32,6 +32,7 @@ from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.runs.validation import validate_config
+from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.stats import summarize
 from ldsc_jax.train import make_train
 
@@ -144,13 +145,13 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
     """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
     `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
     once, each in its own process (None: `default_jobs`); a run's results do not depend on it."""
-    lock = RunLock(out) if jax.process_index() == 0 else contextlib.nullcontext()
+    lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock:
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
-    if not resume and jax.process_index() == 0:
+    if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
     pending = []
@@ -177,7 +178,7 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
                 for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
                     child.terminate()
                 raise
-    if jax.process_index() == 0:
+    if is_primary_process():
         write_results(out, sweep)
     return [summaries[i] for i in sorted(summaries)]
 
