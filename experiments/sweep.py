@@ -57,7 +57,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--init-from", metavar="RUN", help="also run each ldsc/dsc/ddpg cell from this run's options "
                    "(METHOD+transfer), on the same seeds, to compare transfer with training from scratch")
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
-                   help="agent config override, e.g. --set gestation=3 (replaces the preset's overrides)")
+                   help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
+                        "overrides, so the last one given for a field wins")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -98,7 +99,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     given = {k: v for k, v in vars(args).items()
              if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.set is not None:
-        given["overrides"] = tuple(args.set)
+        given["overrides"] = (*sweep.overrides, *args.set)
     return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices, args.jobs
 
 

@@ -176,6 +176,9 @@ def test_config_file_and_overrides_resolve(tmp_path):
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
     sweep, out, resume, _, devices, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
     assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
+    # --set adds to the preset's overrides (the quick preset's small networks stay).
+    quick = sweep_mod.parse_args(["--set", "gestation=4", "--out", str(tmp_path / "q")])[0]
+    assert quick.overrides == (*sweep_lib.PRESETS["quick"].overrides, "gestation=4")
     paper = sweep_lib.PRESETS["paper"]
     assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
     config = config_io.apply_overrides(sweep_lib.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
