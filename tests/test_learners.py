@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ldsc_jax import replay
 from ldsc_jax.learners import ddpg, dqn
@@ -338,23 +339,25 @@ def test_batch_norm_actor_uses_batch_statistics_to_learn_and_running_averages_to
     assert not np.allclose(ddpg.greedy_action(new.actor_params, obs), ddpg.greedy_action(state.actor_params, obs))
 
 
-def test_ou_noise_statistics():
-    config = ddpg.DDPGConfig()
+@pytest.mark.parametrize("dt", [1.0, 1e-2])      # the default and DSC's
+def test_ou_noise_statistics(dt):
+    config = ddpg.DDPGConfig(ou_dt=dt)
     keys = jax.random.split(jax.random.PRNGKey(0), 20_000)
     one_step = jax.vmap(lambda k: ddpg.ou_step(jnp.ones(2), k, config))(keys)
     assert one_step.shape == (20_000, 2)
-    np.testing.assert_allclose(one_step.mean(0), 1 - 0.15 * 1e-2, atol=1e-3)  # mean reversion
-    np.testing.assert_allclose(one_step.std(0), 0.2 * np.sqrt(1e-2), rtol=0.05)
+    a = 1 - 0.15 * dt                                   # the step's autocorrelation
+    np.testing.assert_allclose(one_step.mean(0), a, atol=5e-3)    # mean reversion
+    np.testing.assert_allclose(one_step.std(0), 0.2 * np.sqrt(dt), rtol=0.05)
 
     def chain(key):
         step = lambda x, k: (ddpg.ou_step(x, k, config), None)
         return jax.lax.scan(step, jnp.zeros(1), jax.random.split(key, 3000))[0]
 
     final = jax.jit(jax.vmap(chain))(jax.random.split(jax.random.PRNGKey(1), 500))
-    a = 1 - 0.15 * 1e-2
-    stationary_std = 0.2 * np.sqrt(1e-2 / (1 - a**2))  # ~ sigma / sqrt(2 theta)
+    stationary_std = 0.2 * np.sqrt(dt / (1 - a**2))    # 0.38 for dt 1, ~ sigma / sqrt(2 theta) = 0.37 for dt 0.01
     np.testing.assert_allclose(final.std(), stationary_std, rtol=0.1)
     assert abs(float(final.mean())) < 0.1
+    assert ddpg.DDPGConfig().ou_dt == 1.0
 
 
 def test_ddpg_act_noise_and_epsilon_decay():

@@ -34,7 +34,7 @@ class DDPGConfig:
     batch_size: int = 64
     ou_theta: float = 0.15
     ou_sigma: float = 0.2
-    ou_dt: float = 1e-2
+    ou_dt: float = 1.0     # DSC: 1e-2, a correlation time of 667 steps (docs/ALGORITHM.md, "Exploration noise")
     ou_reset: bool = False  # zero the OU state at every episode start (DDPG's practice; DSC never resets it)
     eps_start: float = 1.0  # scale of the OU noise
     eps_decay: float = 1e-5  # linear decrement per exploring `act` call (DSC: global options)
