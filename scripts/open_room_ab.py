@@ -32,7 +32,8 @@ def ldsc_or_ddpg(method, seeds, chunks, variants):
         top = {k: v for k, v in kw.items() if not k.startswith("ddpg.")}
         top.setdefault("schedule_steps", 500 * chunks)
         cfg = small_config(method=method, **({} if get_method(method).uses_tree else {"tree": None}), **top)
-        cfg = dataclasses.replace(cfg, ddpg=dataclasses.replace(cfg.ddpg, **ddpg_kw))
+        agent = cfg.agent
+        cfg = dataclasses.replace(cfg, agent=dataclasses.replace(agent, ddpg=dataclasses.replace(agent.ddpg, **ddpg_kw)))
         trainer, state, ep = train_logs(cfg, seeds=seeds, chunks=chunks)
         late = np.array([ep["success"][ep["seed"] == s][-20:].mean() for s in range(seeds)])
         greedy = trainer.evaluate_many(state, jax.random.PRNGKey(5), 10)["success"][:, 0].mean(-1)
