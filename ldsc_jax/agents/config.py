@@ -139,12 +139,15 @@ class ExperimentConfig:
     def of(cls, **fields) -> "ExperimentConfig":
         """An experiment from flat fields: its own (method, map, tree, time_limit, option_critic)
         and any of `LDSCConfig`'s, e.g. `ExperimentConfig.of(map="key_room", gestation=3)`."""
-        own = {f.name for f in dataclasses.fields(cls)} - {"agent"}
-        agent = {k: v for k, v in fields.items() if k not in own}
+        agent = {k: v for k, v in fields.items() if k not in EXPERIMENT_FIELDS}
         unknown = set(agent) - {f.name for f in dataclasses.fields(LDSCConfig)}
         if unknown:
             raise TypeError(f"ExperimentConfig.of: unknown fields {', '.join(sorted(unknown))}")
-        return cls(**{k: v for k, v in fields.items() if k in own}, agent=LDSCConfig(**agent))
+        return cls(**{k: v for k, v in fields.items() if k in EXPERIMENT_FIELDS}, agent=LDSCConfig(**agent))
+
+
+# The experiment's own fields, beside its `agent` (run format 2 kept them in one flat dict with the agent's).
+EXPERIMENT_FIELDS = tuple(f.name for f in dataclasses.fields(ExperimentConfig) if f.name != "agent")
 
 
 # ---------------------------------------------------------------- JSON form and overrides
@@ -155,8 +158,6 @@ LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
 _SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
-# Run format 2 kept one flat LDSCConfig that also held these (now ExperimentConfig's own fields).
-_EXPERIMENT_FIELDS = ("method", "map", "tree", "time_limit", "option_critic")
 
 
 class OverrideError(ValueError):
@@ -171,17 +172,14 @@ def config_to_dict(config: ExperimentConfig) -> dict[str, Any]:
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     """The config saved by `config_to_dict`, or by a run of format 2 (one flat dict, with the
     experiment's fields among the agent's)."""
-    data = dict(data)
     if "agent" not in data:                          # run format 2
-        data["agent"] = {k: v for k, v in data.items() if k not in _EXPERIMENT_FIELDS}
-        data = {k: v for k, v in data.items() if k in _EXPERIMENT_FIELDS or k == "agent"}
+        data = {**{k: v for k, v in data.items() if k in EXPERIMENT_FIELDS},
+                "agent": {k: v for k, v in data.items() if k not in EXPERIMENT_FIELDS}}
     agent = dict(LEGACY_VALUES)
-    for key, value in data["agent"].items():
-        agent[key] = _section(key, value) if key in _SECTIONS else value
-    oc = data.get("option_critic")
-    return ExperimentConfig(**{k: v for k, v in data.items() if k not in ("agent", "option_critic")},
-                            agent=LDSCConfig(**agent),
-                            option_critic=OptionCriticConfig(**_plain(oc)) if oc is not None else OptionCriticConfig())
+    agent.update({k: _section(k, v) if k in _SECTIONS else v for k, v in data["agent"].items()})
+    own = {k: v for k, v in data.items() if k not in ("agent", "option_critic")}
+    oc = OptionCriticConfig(**_plain(data["option_critic"])) if "option_critic" in data else OptionCriticConfig()
+    return ExperimentConfig(**own, agent=LDSCConfig(**agent), option_critic=oc)
 
 
 def _section(key: str, value: dict[str, Any]):
@@ -198,14 +196,13 @@ def apply_overrides(config: ExperimentConfig, overrides: Sequence[str]) -> Exper
     """`key=value` or `section.key=value` (e.g. `ddpg.actor_lr=3e-4`) applied to a frozen config;
     OverrideError (naming the item) for an unknown field or a value of the wrong type. The
     agent's fields need no `agent.` prefix: `gestation=3` is `agent.gestation=3`."""
-    own = {f.name for f in dataclasses.fields(config)}
     for item in overrides:
         if "=" not in item:
             raise OverrideError(f"--set {item!r}: expected KEY=VALUE, e.g. --set gestation=3")
         key, raw = item.split("=", 1)
         value = _json_or_text(raw)
         parts = key.split(".")
-        if parts[0] not in own:
+        if parts[0] not in (*EXPERIMENT_FIELDS, "agent"):
             parts = ["agent", *parts]
         try:
             config = _replace_path(config, parts, tuple(value) if isinstance(value, list) else value, item)
@@ -220,7 +217,7 @@ def _replace_path(obj, parts: list[str], value, item: str):
     names = {f.name for f in dataclasses.fields(obj)}
     if parts[0] not in names:
         if isinstance(obj, LDSCConfig):       # reached through the implicit `agent.`: list both levels
-            names |= {f.name for f in dataclasses.fields(ExperimentConfig)} - {"agent"}
+            names |= set(EXPERIMENT_FIELDS)
         raise OverrideError(f"--set {item!r}: unknown field {parts[0]!r}; fields are {', '.join(sorted(names))}")
     if len(parts) > 1:
         child = getattr(obj, parts[0])

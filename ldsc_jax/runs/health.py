@@ -24,7 +24,7 @@ class FrozenSeeds:
     the check and the write-back are the trainer's programs (`nonfinite_seeds`, `put_seed`)."""
 
     def __init__(self, trainer: Trainer, frozen: dict[int, int] | None = None, state: Any = None):
-        self.trainer, self.n_seeds = trainer, trainer.n_seeds
+        self.trainer = trainer
         self.at: dict[int, int] = dict(frozen or {})
         self._kept = {s: jax.tree.map(lambda x: x[s], state) for s in self.at} if state is not None else {}
 
@@ -53,7 +53,7 @@ class FrozenSeeds:
             return evaluation
         out = dict(evaluation)
         for key, value in evaluation.items():
-            if isinstance(value, list) and len(value) == self.n_seeds:
+            if isinstance(value, list) and len(value) == self.trainer.n_seeds:
                 out[key] = [None if s in self.at else v for s, v in enumerate(value)]
         if "by_task" in out:
             out["by_task"] = [self.blank(t) for t in out["by_task"]]

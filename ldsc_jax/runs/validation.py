@@ -32,8 +32,8 @@ def check_numbers(config, prefix: str = "") -> None:
     or infinite number, a non-positive learning rate, batch size or target rate."""
     for field in dataclasses.fields(config):
         value, name = getattr(config, field.name), prefix + field.name
-        if dataclasses.is_dataclass(value):
-            check_numbers(value, name + ".")
+        if dataclasses.is_dataclass(value):   # the agent's fields are named as --set takes them, unprefixed
+            check_numbers(value, prefix if field.name == "agent" else name + ".")
         elif isinstance(value, (tuple, list)) and all(isinstance(v, int) for v in value):
             if not value or min(value) < 1:
                 raise BadInput(f"--set {name}={list(value)}: layer widths must be positive integers, "
