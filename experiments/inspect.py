@@ -1,6 +1,6 @@
 """Inspect a run's checkpoint: discovered options, the subgoal tree's learned values, progress.
 
-    python -m experiments.inspect runs/sweep-quick/key_room/ldsc
+    python -m experiments.inspect runs/sweep-quick/far_key/ldsc
     python -m experiments.inspect runs/pm/checkpoints --plot figures/
 
 Accepts a run directory or its checkpoints/ folder. The config, the map layout and the

@@ -1,7 +1,7 @@
 """Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
 the runs go side by side in --jobs worker processes (default: one per core, at most one per run).
 
-    python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on key_room
+    python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on far_key
     python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
     python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300

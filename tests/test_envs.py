@@ -19,7 +19,7 @@ def get_env(name, **kw):
 
 
 def test_names_and_api():
-    assert envs_mjx.names() == ["e_maze", "four_rooms", "key_room", "point_maze", "tunnel", "u_maze"]
+    assert envs_mjx.names() == ["e_maze", "far_key", "four_rooms", "key_room", "point_maze", "tunnel", "u_maze"]
     env = get_env("point_maze")
     assert env.subgoal_names == ("key", "remote", "door")
     assert env.observation_size == 7 + 3 and env.action_size == 2
@@ -168,6 +168,20 @@ def test_four_rooms_lock_needs_key():
                              (2, 5), (0, 5), (-2, 5), (-5, 5)])
     near_lock = np.linalg.norm(out["xy"] - [-5, 5], axis=1) < 0.6
     first = first_true(near_lock)
+    assert first is not None and not out["achieved"][first, 1]
+    assert first_true(out["achieved"][:, 0]) < first_true(out["achieved"][:, 1])
+    check_finished(out)
+
+
+def test_far_key_door_needs_the_key_that_lies_the_other_way():
+    env = get_env("far_key")
+    start, key, door = env.starts[0], env.subgoal_positions[0], env.subgoal_positions[1]
+    # The key and the door lie on opposite sides of the start.
+    assert (key[0] - start[0]) * (door[0] - start[0]) < 0
+    # Straight to the door first: it does not count without the key; then key, then door.
+    out = waypoint_run(env, [door, key, door])
+    near_door = np.linalg.norm(out["xy"] - door, axis=1) < 0.6
+    first = first_true(near_door)
     assert first is not None and not out["achieved"][first, 1]
     assert first_true(out["achieved"][:, 0]) < first_true(out["achieved"][:, 1])
     check_finished(out)

@@ -291,6 +291,23 @@ def test_ddpg_soft_target_update_and_zero_weight_noop():
     assert_trees_close(unchanged, state, atol=0)
 
 
+def test_ddpg_critic_only_step_keeps_the_actor():
+    config = SMALL_DDPG
+    state = ddpg_state_with_distinct_targets(jax.random.PRNGKey(0), config)
+    batch = random_ddpg_batch(1)
+    both, _ = ddpg.update(state, config, batch, jnp.ones(16))
+    critic_only, _ = ddpg.update(state, config, batch, jnp.ones(16), actor_step=jnp.bool_(False))
+    assert_trees_close(critic_only.actor_params, state.actor_params, atol=0)
+    assert_trees_close(critic_only.actor_opt_state, state.actor_opt_state, atol=0)
+    # The critic step is the same as in a full update (it comes first); the target actor still
+    # moves towards the (unchanged) online actor.
+    assert_trees_close(critic_only.critic_params, both.critic_params, atol=0)
+    assert_trees_close(critic_only.target_actor_params, jax.tree.map(
+        lambda p, t: config.tau * p + (1 - config.tau) * t, state.actor_params, state.target_actor_params))
+    assert not np.allclose(both.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"],
+                           state.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
+
+
 def test_layer_norm_actor_by_hand_and_out_of_saturation():
     config = ddpg.DDPGConfig(hidden=(16, 16))
     plain = ddpg_init(jax.random.PRNGKey(3), dataclasses.replace(config, actor_norm="none"), 3, 2)

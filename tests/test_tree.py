@@ -20,6 +20,8 @@ from ldsc_jax.tree import (
 
 MAPS = {
     "u_maze": MapSubgoals(("goal",), {}, "goal"),
+    "key_room": MapSubgoals(("key", "door"), {"door": ("key",)}, "door"),
+    "far_key": MapSubgoals(("key", "door"), {"door": ("key",)}, "door"),
     "point_maze": MapSubgoals(("key", "remote", "door"),
                               {"remote": ("key",), "door": ("key", "remote")}, "door"),
     "four_rooms": MapSubgoals(("key", "lock"), {"lock": ("key",)}, "lock"),

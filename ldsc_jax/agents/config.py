@@ -56,6 +56,8 @@ class LDSCConfig:
                                      # (DSC: one per such transition; capped here; 0: none)
     global_noise_every_step: bool = True  # the subgoal's global noise scale decays on every step of any of its
                                      # options (DSC's execute_option_in_mdp); False: only while it acts
+    global_actor_waits: bool = False  # a global option's actor takes no step before its subgoal is first reached
+                                     # (its critic learns from the start; DSC: both do)
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
     curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this

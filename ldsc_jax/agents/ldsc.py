@@ -507,11 +507,20 @@ class LDSC:
         def one(g, o, weight, key):
             tr, valid = self._relabelled_batch(data, table, buf, g, o, key)
             learner = jax.tree.map(lambda x: x[g, o], learners)
-            return ddpg.update(learner, cfg, tr, valid * weight)[0]
+            return ddpg.update(learner, cfg, tr, valid * weight, self._actor_may_step(table, g, o))[0]
 
         updated = jax.vmap(one)(gs, os_, weights, jax.random.split(key, gs.shape[0]))
         rows = jnp.where(weights > 0, gs, self.S)          # out of bounds: dropped, so slots never collide
         return jax.tree.map(lambda x, y: x.at[rows, os_].set(y, mode="drop"), learners, updated)
+
+    def _actor_may_step(self, table: opt.OptionTable, g, o) -> jax.Array:
+        """Whether learner (g, o)'s actor takes its step. With `global_actor_waits`, a global
+        option's actor waits until its subgoal has been reached once (a gestation hit of the goal
+        option): before that every relabelled reward is -1, the critic's action gradient is noise,
+        and following it drives tanh into a corner of the action box (a constant, circling action)."""
+        if not (self.config.global_actor_waits and self.O > 1):
+            return jnp.bool_(True)
+        return (o > 0) | (table.hits[g, 1] > 0) | table.trained[g, 1]
 
     def _relabelled_batch(self, data: opt.OptionData, table: opt.OptionTable, buf, g, o, key):
         """(Transition [B], weight [B]): a batch of learner (g, o)'s data with its own reward,

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from ldsc_jax.learners.common import keep_if_no_data, weighted_mean
+from ldsc_jax.learners.common import keep_if_no_data, select, weighted_mean
 from ldsc_jax.learners.types import Transition
 from ldsc_jax.networks import ACTOR_NORMS, Actor, Critic, mlp_layer_sizes, mlp_norm
 
@@ -164,14 +164,17 @@ def td_target(state: DDPGState, config: DDPGConfig, batch: Transition, mask: jax
 
 
 def update(
-    state: DDPGState, config: DDPGConfig, batch: Transition, weight: jax.Array | None = None
+    state: DDPGState, config: DDPGConfig, batch: Transition, weight: jax.Array | None = None,
+    actor_step: bool | jax.Array = True,
 ) -> tuple[DDPGState, dict]:
     """One critic step, one actor step (against the updated critic), then soft target updates.
 
     `batch` leaves have a leading [B] axis. The learner never multiplies by gamma: discounting
     and termination are fully contained in `batch.discount`. `weight` [B] (default ones)
     weights each sample as sum(w * loss) / max(sum(w), 1); if sum(w) == 0 (e.g. an empty
-    replay buffer) the state is returned unchanged, so callers need no `lax.cond`.
+    replay buffer) the state is returned unchanged, so callers need no `lax.cond`. Where
+    `actor_step` (a traced bool allowed) is false only the critic learns: the actor and its
+    optimiser state are kept.
     """
     if weight is None:
         weight = jnp.ones_like(batch.reward)
@@ -198,6 +201,8 @@ def update(
     (actor_loss, variables), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params["params"])
     updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params["params"])
     actor_params = {**variables, "params": optax.apply_updates(state.actor_params["params"], updates)}
+    actor_params, actor_opt_state = select(actor_step, (actor_params, actor_opt_state),
+                                           (state.actor_params, state.actor_opt_state))
     # Targets track the parameters only (DSC's soft update skips BatchNorm's running averages).
     target_actor_params = {**state.target_actor_params, "params": optax.incremental_update(
         actor_params["params"], state.target_actor_params["params"], config.tau)}

@@ -53,7 +53,7 @@ class SweepConfig:
     """The grid and the per-run settings; every field is a command-line option."""
 
     # Defaults: the quick CPU sweep (about 5 minutes on 2 cores, the two runs side by side).
-    maps: tuple[str, ...] = ("key_room",)
+    maps: tuple[str, ...] = ("far_key",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
     seeds: int = 5                       # per run, vmapped
     episodes: int = 140                  # per seed; a run ends when its slowest seed has them
