@@ -9,6 +9,7 @@ sweep's map (docs/RESULTS.md, "Session 8").
 
     python scripts/exploration_odds.py key_room far_key
     python scripts/exploration_odds.py far_key --start 11,4     # from the key: the second leg alone
+    python scripts/exploration_odds.py point_maze --start 8,0 --achieved key,remote   # Point Maze's door leg
 """
 
 from __future__ import annotations
@@ -23,12 +24,18 @@ import envs_mjx
 from ldsc_jax.learners import ddpg
 
 
-def reach_rates(env: envs_mjx.PointMazeEnv, episodes: int, config: ddpg.DDPGConfig, seed: int = 0) -> np.ndarray:
-    """[n_subgoals] fraction of episodes in which each subgoal flag was set."""
+def reach_rates(env: envs_mjx.PointMazeEnv, episodes: int, config: ddpg.DDPGConfig, seed: int = 0,
+                achieved: np.ndarray | None = None) -> np.ndarray:
+    """[n_subgoals] fraction of episodes in which each subgoal flag was set; `achieved`: flags
+    set from the start (a later leg of a plan on its own)."""
+    preset = jnp.zeros(env.n_subgoals, bool) if achieved is None else jnp.asarray(achieved, bool)
+
     def episode(key):
         k_init, k_reset, k_run = jax.random.split(key, 3)
         learner = ddpg.init(k_init, config, env.observation_size, env.action_size)
         state = env.reset(k_reset)
+        flags = state.achieved | preset
+        state = state.replace(achieved=flags, obs=env.observe(state.data, flags))
 
         def step(carry, k):
             state, learner = carry
@@ -50,6 +57,7 @@ def main(argv=None) -> None:
     parser.add_argument("maps", nargs="+", help="map names or layout files")
     parser.add_argument("--episodes", type=int, default=512, help="episodes per map (default 512)")
     parser.add_argument("--start", help="X,Y: start every episode here instead of the map's start cells")
+    parser.add_argument("--achieved", help="comma-separated subgoals achieved from the start")
     parser.add_argument("--hidden", default="64,64", help="actor widths (default 64,64, the quick sweep's)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -58,7 +66,14 @@ def main(argv=None) -> None:
         env = envs_mjx.make(name)
         if args.start:
             env.starts = np.array([[float(v) for v in args.start.split(",")]], np.float32)
-        rates = reach_rates(env, args.episodes, config, args.seed)
+        achieved = None
+        if args.achieved:
+            unknown = set(args.achieved.split(",")) - set(env.subgoal_names)
+            if unknown:
+                parser.error(f"--achieved: {env.name} has no subgoal {', '.join(sorted(unknown))} "
+                             f"(its subgoals: {', '.join(env.subgoal_names)})")
+            achieved = np.isin(env.subgoal_names, args.achieved.split(","))
+        rates = reach_rates(env, args.episodes, config, args.seed, achieved)
         print(f"{env.name} (time limit {env.time_limit}, {args.episodes} episodes): "
               + ", ".join(f"{n} {100 * r:.1f}%" for n, r in zip(env.subgoal_names, rates)))
 
