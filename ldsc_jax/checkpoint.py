@@ -19,6 +19,7 @@ tree resolve on this machine, whether or not it has those files.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -91,6 +92,17 @@ def read_run_config(meta: dict[str, Any], where: str) -> ExperimentConfig:
         tree.write_text(meta["tree_json"])
         config = dataclasses.replace(config, tree=str(tree))
     return config
+
+
+class _SynchronousSaves(logging.Filter):
+    """`Checkpoints.save` waits for every save on purpose; orbax then counts that wait against
+    the next save and warns "Waiting for previous save to complete took ... seconds" (absl)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Waiting for previous save to complete")
+
+
+logging.getLogger("absl").addFilter(_SynchronousSaves())
 
 
 class Checkpoints:

@@ -176,3 +176,18 @@ def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwi
     episodes = [dict(seed=s, episode=0, success=True, episode_return=-5.0) for s in (0, 1)]
     row = table_rows([dict(map="tiny_room", method="ddpg", summary=summary, episodes=episodes)])[0]
     assert row["frozen_seeds"] == 1 and row["success_mean"] == 100 * ev["success_rate"][0]
+
+
+def test_checkpoint_saves_log_no_orbax_wait_warning(tmp_path, monkeypatch, caplog):
+    # Checkpoints.save waits for each save; orbax would then warn on the next save that it had
+    # to wait for the previous one. Threshold 0: orbax's warning fires on every save.
+    import jax.numpy as jnp
+    from orbax.checkpoint import checkpoint_manager
+    monkeypatch.setattr(checkpoint_manager, "_WAIT_FOR_PREV_SAVE_WARNING_THRESHOLD_SECS", -1.0)
+    store = Checkpoints(tmp_path / "ck")
+    with caplog.at_level("WARNING"):
+        for step in range(3):
+            store.save(step, {"x": jnp.arange(3.0) + step}, {"chunk": step})
+    assert store.all_steps() == [0, 1, 2]
+    passed = [r for r in caplog.records if "previous save" in r.getMessage()]
+    assert passed == []
