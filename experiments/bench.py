@@ -208,13 +208,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("error: --batch takes positive integers separated by commas, --steps a positive integer",
               file=sys.stderr)
         return 2
-    print(f"device {_device_name()}, jax {jax.__version__}, {platform.processor() or platform.machine()}")
     import envs_mjx
     try:
         envs_mjx.load_spec(args.map)
     except envs_mjx.LayoutError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    from experiments.cli import announce_backend
+    announce_backend()
+    print(f"device {_device_name()}, jax {jax.__version__}, {platform.processor() or platform.machine()}")
     rows = bench_env(args.map, batches, args.steps)
     if args.json:
         with open(args.json, "w") as f:
@@ -223,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_train(args) -> int:
-    from experiments.cli import device_args
+    from experiments.cli import announce_backend, device_args
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.runs import BadInput, validate_config
     try:
@@ -235,6 +237,7 @@ def _main_train(args) -> int:
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    announce_backend()
     print(f"device {_device_name()}, jax {jax.__version__}")
     variants = [("base", [])]
     for v in args.variant:

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+from collections import Counter
+from pathlib import Path
 from typing import Any, Callable
 
 from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, Interrupted, RunWriteError, interrupted_line, resolve_devices
@@ -22,6 +25,34 @@ def add_device_args(p: argparse.ArgumentParser) -> None:
 def device_args(args: argparse.Namespace) -> int | None:
     """The device count of --devices / --distributed (None: all), or BadInput."""
     return resolve_devices(args.devices, args.distributed)
+
+
+GPU_INSTALL = 'pip install -e ".[cuda12]"   (CUDA 12; ".[cuda13]" for CUDA 13)'
+
+
+def nvidia_gpu_present() -> bool:
+    """Whether this machine has an NVIDIA driver (whatever JAX can use)."""
+    return Path("/proc/driver/nvidia/version").exists() or shutil.which("nvidia-smi") is not None
+
+
+def backend_lines() -> list[str]:
+    """What JAX computes on: one line naming the backend and its devices, and a warning with the
+    install command when an NVIDIA GPU is present but JAX runs on the CPU."""
+    import jax
+    devices = jax.devices()
+    kinds = Counter(getattr(d, "device_kind", d.platform) for d in devices)
+    lines = [f"jax {jax.__version__} on {jax.default_backend()}: {len(devices)} device"
+             f"{'s' if len(devices) != 1 else ''} ({', '.join(f'{n} x {k}' for k, n in kinds.items())})"]
+    if jax.default_backend() == "cpu" and nvidia_gpu_present():
+        lines.append(f"warning: this machine has an NVIDIA GPU but JAX runs on the CPU; for a CUDA build of "
+                     f"JAX: {GPU_INSTALL}")
+    return lines
+
+
+def announce_backend() -> None:
+    """`backend_lines` on stderr (the programs call it once their arguments are known to be good)."""
+    for line in backend_lines():
+        print(line, file=sys.stderr)
 
 
 def run_guarded(call: Callable[[], Any], resume_command: str) -> tuple[int, Any]:

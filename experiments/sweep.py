@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, device_args, run_guarded
+from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.checkpoint import FormatError, check_format
 from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, is_fresh
@@ -113,7 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs),
+    code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs,
+                                            on_start=announce_backend),
                           f"python -m experiments.sweep --out {out} --resume")
     if code:
         return code

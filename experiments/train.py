@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, device_args, run_guarded
+from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     code, summary = run_guarded(lambda: run(config, spec, out, resume=args.resume, progress=not args.no_progress,
-                                            devices=devices), f"python -m experiments.train --out {out} --resume")
+                                            devices=devices, on_start=announce_backend), f"python -m experiments.train --out {out} --resume")
     if code:
         return code
     print(json.dumps({k: summary[k] for k in ("map", "seeds", "devices", "env_steps_per_seed", "train_wall_s",

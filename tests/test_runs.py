@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import pytest
 
 from experiments import inspect as inspect_mod
@@ -119,8 +120,9 @@ def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_st
         save(self, step, state, meta)
     monkeypatch.setattr(Checkpoints, "save", full_disk)
     assert train_mod.main(ARGS + ["--out", str(out)]) == 1
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "cannot write checkpoint 2 (" in err and "checkpoint 1 is intact" in err
+    backend, error = capsys.readouterr().err.splitlines()      # what it ran on, then the one error line
+    assert backend.startswith(f"jax {jax.__version__} on cpu: ")
+    assert "cannot write checkpoint 2 (" in error and "checkpoint 1 is intact" in error
     monkeypatch.setattr(Checkpoints, "save", save)
     assert Checkpoints(out / "checkpoints").all_steps() == [1]
     assert train_mod.main(["--out", str(out), "--resume"]) == 0
@@ -191,3 +193,23 @@ def test_checkpoint_saves_log_no_orbax_wait_warning(tmp_path, monkeypatch, caplo
     assert store.all_steps() == [0, 1, 2]
     passed = [r for r in caplog.records if "previous save" in r.getMessage()]
     assert passed == []
+
+
+def test_backend_line_and_the_gpu_warning(monkeypatch):
+    from experiments import cli
+    monkeypatch.setattr(cli, "nvidia_gpu_present", lambda: False)
+    (line,) = cli.backend_lines()
+    assert line == f"jax {jax.__version__} on cpu: {len(jax.devices())} device{'s' if len(jax.devices()) > 1 else ''} " \
+                   f"({len(jax.devices())} x cpu)"
+    monkeypatch.setattr(cli, "nvidia_gpu_present", lambda: True)
+    line, warning = cli.backend_lines()
+    assert warning.startswith("warning: this machine has an NVIDIA GPU but JAX runs on the CPU")
+    assert 'pip install -e ".[cuda12]"' in warning
+
+
+def test_gpu_extras_install_cuda_builds_of_jax():
+    import tomllib
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    for cuda in ("cuda12", "cuda13"):
+        (requirement,) = extras[cuda]
+        assert requirement.startswith(f"jax[{cuda}]")

@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import jax
 import numpy as np
@@ -78,10 +78,11 @@ def is_fresh(out: Path) -> bool:
 
 def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
         stop_after_chunks: int | None = None, desc: str | None = None,
-        devices: int | None = None) -> dict[str, Any]:
+        devices: int | None = None, on_start: Callable[[], None] | None = None) -> dict[str, Any]:
     """Train (or resume) one run into `out`; returns the summary. `devices`: how many
     devices share the seeds (None: all; not part of the run, so a run resumes on any
-    count). `stop_after_chunks` simulates an interruption (for tests)."""
+    count). `on_start` is called once the run holds its folder and its state, before the
+    first compile. `stop_after_chunks` simulates an interruption (for tests)."""
     config = with_schedule_budget(config, spec)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     resuming = resume and has_checkpoint(out / "checkpoints")
@@ -90,11 +91,11 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock, interrupt_signals() as signals:
         return _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
-                    signals)
+                    signals, on_start)
 
 
 def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
-         signals) -> dict[str, Any]:
+         signals, on_start) -> dict[str, Any]:
     if resume and not resuming and is_primary_process():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
@@ -105,13 +106,13 @@ def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, st
     ckpt = Checkpoints(out / "checkpoints")
     try:
         return _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
-                      signals)
+                      signals, on_start)
     finally:
         ckpt.close()
 
 
 def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
-           signals) -> dict[str, Any]:
+           signals, on_start) -> dict[str, Any]:
     chunk, wall, earlier_compile_s = 0, 0.0, 0.0
     if resuming:
         try:
@@ -135,6 +136,8 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
     signals.last_checkpoint = chunk if resuming else None
     frozen = FrozenSeeds(trainer, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if resuming else None,
                          state)
+    if on_start is not None:
+        on_start()
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
     save = lambda: _save(ckpt, chunk, state, run_meta(config, dataclasses.asdict(spec), chunk, wall) |

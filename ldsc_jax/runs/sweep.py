@@ -18,7 +18,7 @@ import json
 import multiprocessing
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import numpy as np
@@ -141,12 +141,16 @@ def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, dev
 
 
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
-              devices: int | None = None, jobs: int | None = None) -> list[dict[str, Any]]:
+              devices: int | None = None, jobs: int | None = None,
+              on_start: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
     `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
-    once, each in its own process (None: `default_jobs`); a run's results do not depend on it."""
+    once, each in its own process (None: `default_jobs`); a run's results do not depend on it.
+    `on_start` is called once the sweep holds its folder, before the first run."""
     lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock:
+        if on_start is not None:
+            on_start()
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
