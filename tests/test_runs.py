@@ -213,3 +213,40 @@ def test_gpu_extras_install_cuda_builds_of_jax():
     for cuda in ("cuda12", "cuda13"):
         (requirement,) = extras[cuda]
         assert requirement.startswith(f"jax[{cuda}]")
+
+
+def documented_fields(section: str) -> list[str]:
+    """The `field` column of the table under `## {section}` in docs/FILES.md."""
+    text = (ROOT / "docs" / "FILES.md").read_text()
+    body = text.split(f"\n## {section}\n", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in body.splitlines() if line.startswith("| `")]
+    return [line.split("`")[1] for line in rows]
+
+
+def test_a_checkpoint_opens_with_orbax_alone_as_docs_files_describes(straight):
+    import numpy as np
+    import orbax.checkpoint as ocp
+    from ldsc_jax.checkpoint import RUN_FORMAT
+    _, out = straight
+    step = max(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())
+    flat = ocp.StandardCheckpointer().restore((out / "checkpoints" / str(step) / "state").absolute())
+    meta = json.loads((out / "checkpoints" / str(step) / "meta" / "metadata").read_text())
+    assert meta["format"] == RUN_FORMAT and meta["chunk"] == step
+    assert sorted(meta) == sorted(documented_fields("Checkpoints"))
+    trainer, state, _ = runs.load(out)
+    leaves = {jax.tree_util.keystr(path): np.asarray(leaf)
+              for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0] if leaf.size}
+    assert set(flat) == set(leaves)
+    for path, leaf in leaves.items():
+        np.testing.assert_array_equal(flat[path], leaf, err_msg=path)
+
+
+def test_the_logs_hold_the_fields_docs_files_lists(straight):
+    summary, out = straight
+    episode = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert sorted(episode) == sorted(documented_fields("episodes.jsonl"))
+    evaluation = json.loads((out / "evals.jsonl").read_text().splitlines()[0])
+    assert sorted(evaluation) == sorted(documented_fields("evals.jsonl"))
+    documented = set(documented_fields("summary.json"))
+    assert set(summary) == documented
+    assert sorted(summary["final_eval"]) == sorted(set(evaluation) - {"chunk", "env_steps", "episodes"})
