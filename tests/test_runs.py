@@ -140,7 +140,9 @@ def test_ctrl_c_stops_with_exit_130_and_names_the_resume_command(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
-    assert err.count("\n") == 1 and "interrupted (SIGINT)" in err and f"--out {out} --resume" in err
+    backend, interrupted = err.splitlines()          # what it ran on, then the one line about the stop
+    assert backend.startswith("jax ") and "interrupted (SIGINT)" in interrupted
+    assert f"--out {out} --resume" in interrupted
     assert not (out / LOCK_NAME).exists()
 
 
