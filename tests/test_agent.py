@@ -174,6 +174,28 @@ def tiny_agent():
     return agent, run(state)
 
 
+def test_global_actor_waits_for_its_subgoal_then_steps(tiny_agent):
+    agent, state = tiny_agent
+    waits = LDSC(dataclasses.replace(agent.config, global_actor_waits=True), agent.env, agent.tree)
+    table = state.options.replace(hits=jnp.zeros_like(state.options.hits),
+                                  trained=state.options.trained.at[:, 1:].set(False))
+    g, o0, o1 = jnp.int32(0), jnp.int32(0), jnp.int32(1)
+    assert bool(agent._actor_may_step(table, g, o0))                       # off (DSC): always
+    assert not bool(waits._actor_may_step(table, g, o0))                   # not reached yet: critic only
+    assert bool(waits._actor_may_step(table, g, o1))                       # learned options never wait
+    assert bool(waits._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(1)), g, o0))
+    # One learner update of the global option: its critic moves, its actor does not.
+    init = jnp.zeros((agent.S, agent.O), bool).at[:, 0].set(True)
+    update = jax.jit(lambda t: waits._update_learners(state.learners, state.option_data, t, state.replay, g, o0,
+                                                      init, jax.random.PRNGKey(3)))
+    still, moved = update(table), update(table.replace(hits=table.hits.at[0, 1].set(1)))
+    at = lambda tree: jax.tree.map(lambda x: np.asarray(x[0, 0]), tree)
+    changed = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(at(a)), jax.tree.leaves(at(b))))
+    chex.assert_trees_all_equal(at(still.actor_params), at(state.learners.actor_params))
+    assert changed(still.critic_params, state.learners.critic_params)
+    assert changed(moved.actor_params, state.learners.actor_params)
+
+
 def test_intra_option_transitions_by_hand(tiny_agent):
     agent, _ = tiny_agent
     L, D = agent.exec_len, agent.obs_size
