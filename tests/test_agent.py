@@ -184,6 +184,11 @@ def test_global_actor_waits_for_its_subgoal_then_steps(tiny_agent):
     assert not bool(waits._actor_may_step(table, g, o0))                   # not reached yet: critic only
     assert bool(waits._actor_may_step(table, g, o1))                       # learned options never wait
     assert bool(waits._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(1)), g, o0))
+    three = LDSC(dataclasses.replace(agent.config, global_actor_waits=True, global_actor_wait_hits=3),
+                 agent.env, agent.tree)
+    assert not bool(three._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(2)), g, o0))
+    assert bool(three._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(3)), g, o0))
+    assert bool(three._actor_may_step(table.replace(trained=table.trained.at[0, 1].set(True)), g, o0))
     # One learner update of the global option: its critic moves, its actor does not.
     init = jnp.zeros((agent.S, agent.O), bool).at[:, 0].set(True)
     update = jax.jit(lambda t: waits._update_learners(state.learners, state.option_data, t, state.replay, g, o0,

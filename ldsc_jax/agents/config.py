@@ -58,6 +58,7 @@ class LDSCConfig:
                                      # options (DSC's execute_option_in_mdp); False: only while it acts
     global_actor_waits: bool = False  # a global option's actor takes no step before its subgoal is first reached
                                      # (its critic learns from the start; DSC: both do)
+    global_actor_wait_hits: int = 1  # with global_actor_waits: goal-option hits before the actor steps (gestation: all)
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
     curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this
@@ -69,7 +70,8 @@ class LDSCConfig:
 
     def __post_init__(self):
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
-                     "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
+                     "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity",
+                     "global_actor_wait_hits"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"LDSCConfig.{name} must be a positive integer, got {value!r}")
