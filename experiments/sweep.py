@@ -27,7 +27,7 @@ from typing import Sequence
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.checkpoint import FormatError, check_format
-from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, is_fresh
+from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
 from ldsc_jax.runs.sweep import PRESETS, SweepConfig, sweep_from_dict, sweep_run, validate
 
 
@@ -59,6 +59,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
+    p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=None,
+                   help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
+                        "methods side by side) or Weights & Biases; repeatable; kept on --resume")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -100,6 +103,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
              if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.set is not None:
         given["overrides"] = (*sweep.overrides, *args.set)
+    if args.loggers is not None:
+        given["loggers"] = tuple(dict.fromkeys(args.loggers))
     return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices, args.jobs
 
 

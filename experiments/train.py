@@ -19,7 +19,7 @@ from typing import Sequence
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
+from ldsc_jax.runs import (EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
                            validate_config)
 
 
@@ -43,6 +43,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
                    "of a previous run's checkpoint (its --out directory)")
+    p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=[],
+                   help="also log to TensorBoard (event files in OUT/tensorboard/) or Weights & Biases (OUT/wandb/; "
+                        "WANDB_MODE=offline works without a network); repeatable; a resumed run keeps its loggers")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_device_args(p)
     return p
@@ -63,7 +66,7 @@ def run_settings(args: argparse.Namespace):
     spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
                    chunk_steps=args.chunk_steps, eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                   base_seed=args.seed, init_from=args.init_from)
+                   base_seed=args.seed, init_from=args.init_from, loggers=tuple(dict.fromkeys(args.loggers)))
     validate_config(config)
     if spec.init_from:
         check_checkpoint(Path(spec.init_from), "--init-from")

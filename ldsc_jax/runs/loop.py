@@ -32,6 +32,7 @@ from ldsc_jax.runs import logs
 from ldsc_jax.runs.evaluation import evaluate
 from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+from ldsc_jax.runs.loggers import RunLoggers, check_loggers, chunk_scalars, final_scalars, forget
 from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.sharding import is_primary_process, to_host
@@ -84,6 +85,8 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     count). `on_start` is called once the run holds its folder and its state, before the
     first compile. `stop_after_chunks` simulates an interruption (for tests)."""
     config = with_schedule_budget(config, spec)
+    if is_primary_process():
+        check_loggers(spec.loggers)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
     resuming = resume and has_checkpoint(out / "checkpoints")
     # Before the lock or any write: a checkpoint whose options do not fit leaves nothing behind.
@@ -100,18 +103,21 @@ def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, st
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
             (out / name).unlink(missing_ok=True)
+        forget(out)
+    settings = {"config": config_to_dict(config), "run": dataclasses.asdict(spec)}
     if not resuming and is_primary_process():   # the settings first, atomically: a folder with them can always resume
-        _write(out / "config.json", json.dumps({"format": RUN_FORMAT, "config": config_to_dict(config),
-                                                 "run": dataclasses.asdict(spec)}, indent=2))
+        _write(out / "config.json", json.dumps({"format": RUN_FORMAT, **settings}, indent=2))
     ckpt = Checkpoints(out / "checkpoints")
+    loggers = RunLoggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
     try:
-        return _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
-                      signals, on_start)
+        return _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks,
+                      desc, signals, on_start)
     finally:
+        loggers.close()
         ckpt.close()
 
 
-def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, stop_after_chunks, desc,
+def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks, desc,
            signals, on_start) -> dict[str, Any]:
     chunk, wall, earlier_compile_s = 0, 0.0, 0.0
     if resuming:
@@ -138,6 +144,7 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
                          state)
     if on_start is not None:
         on_start()
+    loggers.open(chunk * spec.chunk_steps if resuming else None)
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
     save = lambda: _save(ckpt, chunk, state, run_meta(config, dataclasses.asdict(spec), chunk, wall) |
@@ -163,10 +170,13 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
         for r in rows:
             r["chunk"] = chunk
         _append(out / "episodes.jsonl", rows, ckpt)
+        eval_row = None
         if chunk % spec.eval_every == 0:
             ev = frozen.blank(evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes))
-            _append(out / "evals.jsonl", [dict(chunk=chunk, env_steps=steps + spec.chunk_steps,
-                                              episodes=to_host(state.episodes).tolist(), **ev)], ckpt)
+            eval_row = dict(chunk=chunk, env_steps=steps + spec.chunk_steps, episodes=to_host(state.episodes).tolist(),
+                            **ev)
+            _append(out / "evals.jsonl", [eval_row], ckpt)
+        loggers.write(chunk_scalars(rows, eval_row, steps + spec.chunk_steps))
         if chunk % spec.checkpoint_every == 0:
             save()
         episodes, steps = _progress_of(state, frozen)
@@ -189,6 +199,7 @@ def _train(trainer, config, spec, out, ckpt, resuming, old_trainer, progress, st
     if chunk not in ckpt.all_steps():
         save()
     episodes, env_steps = to_host((state.episodes, state.env_steps))
+    loggers.write(final_scalars(final, int(env_steps.max())))
     summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, devices=trainer.devices,
                    chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
                    train_wall_s=wall, compile_s=compile_s(), frozen_seeds=frozen.as_json(), final_eval=final)

@@ -10,6 +10,9 @@ from ldsc_jax.agents.methods import get_method
 EXIT_BAD_INPUT = 2   # the exit code of every command-line script for a user error
 
 
+LOGGERS = ("tensorboard", "wandb")   # what --logger takes
+
+
 class BadInput(Exception):
     """A user error: printed as one line, exit code 2, before anything is written."""
 
@@ -27,12 +30,22 @@ class RunSpec:
     checkpoint_every: int = 5     # chunks between checkpoints
     base_seed: int = 0
     init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
+    loggers: tuple[str, ...] = ()  # mirrors of the JSONL logs: "tensorboard", "wandb" (ldsc_jax.runs.loggers)
 
     def __post_init__(self):
+        object.__setattr__(self, "loggers", tuple(self.loggers))   # a list when read from config.json
+        check_logger_names(self.loggers)
         if min(self.seeds, self.episodes, self.chunk_steps, self.eval_every, self.checkpoint_every,
                self.eval_episodes) < 1:
             raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
                            "--checkpoint-every must be positive")
+
+
+def check_logger_names(names) -> None:
+    """BadInput for a name that is not one of `LOGGERS`."""
+    for name in names:
+        if name not in LOGGERS:
+            raise BadInput(f"--logger {name}: unknown logger; choose from {', '.join(LOGGERS)}")
 
 
 def with_schedule_budget(config: ExperimentConfig, spec: RunSpec) -> ExperimentConfig:

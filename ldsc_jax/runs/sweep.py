@@ -27,6 +27,7 @@ from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
+from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from
@@ -67,6 +68,7 @@ class SweepConfig:
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
     init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
+    loggers: tuple[str, ...] = ()        # every run also logs to these: "tensorboard", "wandb"
 
 
 PRESETS = {
@@ -88,7 +90,8 @@ def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) ->
     episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
     return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
                    eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
-                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from)
+                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from,
+                   loggers=sweep.loggers)
 
 
 def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
@@ -115,6 +118,7 @@ def validate(sweep: SweepConfig) -> None:
     for field in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every", "max_steps"):
         if getattr(sweep, field) < 1:
             raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
+    check_loggers(sweep.loggers)
     if sweep.tree and len(sweep.maps) > 1:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
     if sweep.init_from:
@@ -345,5 +349,6 @@ def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
     data = dict(data)
     for key in ("maps", "methods", "overrides"):
         data[key] = tuple(data[key])
+    data["loggers"] = tuple(data.get("loggers", ()))
     data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
     return SweepConfig(**data)

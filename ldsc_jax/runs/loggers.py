@@ -1,0 +1,175 @@
+"""Experiment loggers: TensorBoard event files and Weights & Biases runs that mirror a run's
+JSONL logs (episodes.jsonl and evals.jsonl stay the record).
+
+A run calls `RunLoggers.write` once per chunk with the rows it has just appended, so a logger
+costs one host write per chunk and nothing inside the compiled program. Every scalar's step is
+the env step per seed at which it happened (an episode's end, a chunk's end, an evaluation).
+A resumed run continues its loggers: TensorBoard purges the events past the checkpoint it
+resumed from (`purge_step`), and since a resume recomputes the rows after it identically, the
+Weights & Biases logger skips the steps it has already sent (its run id and last step are kept
+in the run folder's loggers.json).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ldsc_jax.runs.logs import write_atomic
+from ldsc_jax.runs.spec import BadInput, check_logger_names
+
+TENSORBOARD_DIR = "tensorboard"   # event files, in the run folder
+STATE_FILE = "loggers.json"       # the loggers' own bookkeeping, in the run folder
+_NEEDS = {"tensorboard": ("tensorboardX", 'pip install -e ".[tensorboard]"'),
+          "wandb": ("wandb", 'pip install -e ".[wandb]"')}
+
+
+def check_loggers(names: Sequence[str]) -> None:
+    """BadInput for a logger that is unknown or whose package is not installed."""
+    check_logger_names(names)
+    for name in names:
+        module, install = _NEEDS[name]
+        if importlib.util.find_spec(module) is None:
+            raise BadInput(f"--logger {name} needs the {module} package, which is not installed: {install}")
+
+
+def chunk_scalars(rows: Sequence[dict], eval_row: dict | None, chunk_end_step: int) -> dict[int, dict[str, float]]:
+    """{env step: {tag: value}} for one chunk: each finished episode per seed, the chunk's means
+    over its finished episodes, and the evaluation (mean over seeds and per seed)."""
+    scalars: dict[int, dict[str, float]] = defaultdict(dict)
+    for r in rows:
+        at = scalars[int(r["env_steps"])]
+        for key in ("episode_return", "success", "episode_steps", "options_in_use", "subgoals_reached"):
+            at[f"{key}/seed_{r['seed']}"] = float(r[key])
+    if rows:
+        at = scalars[int(chunk_end_step)]
+        at["train/episodes"] = float(len(rows))
+        for key in ("episode_return", "success", "episode_steps", "options_in_use"):
+            at[f"train/{key}"] = float(np.mean([r[key] for r in rows]))
+    if eval_row is not None:
+        _eval_scalars(scalars[int(eval_row["env_steps"])], eval_row, "eval")
+    return dict(scalars)
+
+
+def _eval_scalars(at: dict[str, float], ev: dict, prefix: str) -> None:
+    for key in ("success_rate", "steps", "episode_return"):
+        values = [v for v in ev[key] if v is not None]          # frozen seeds: null
+        if values:
+            at[f"{prefix}/{key}"] = float(np.mean(values))
+    for seed, value in enumerate(ev["success_rate"]):
+        if value is not None:
+            at[f"{prefix}_success_rate/seed_{seed}"] = float(value)
+    for task in ev.get("by_task", ()):
+        values = [v for v in task["success_rate"] if v is not None]
+        if values:
+            at[f"{prefix}_task_{task['task']}/success_rate"] = float(np.mean(values))
+
+
+def final_scalars(final_eval: dict, step: int) -> dict[int, dict[str, float]]:
+    """The final greedy evaluation (summary.json's `final_eval`) under the tag prefix `final`."""
+    at: dict[str, float] = {}
+    _eval_scalars(at, final_eval, "final")
+    return {int(step): at}
+
+
+class TensorBoardLogger:
+    """Event files in RUN/tensorboard/ (tensorboardX); a sweep's runs lie in OUT/MAP/METHOD, so
+    `tensorboard --logdir OUT` shows its methods side by side under the same tags."""
+
+    def __init__(self, out: Path, resumed_step: int | None, settings: dict[str, Any]):
+        from tensorboardX import SummaryWriter
+        # Events at steps past the checkpoint (written before an interruption) are purged.
+        purge = None if resumed_step is None else resumed_step + 1
+        self.writer = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge, flush_secs=3600)
+        if resumed_step is None:
+            self.writer.add_text("settings", f"```\n{json.dumps(settings, indent=2)}\n```", 0)
+
+    def write(self, scalars: dict[int, dict[str, float]]) -> None:
+        for step in sorted(scalars):
+            for tag, value in scalars[step].items():
+                self.writer.add_scalar(tag, value, step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class WandbLogger:
+    """A Weights & Biases run (files in RUN/wandb/; `WANDB_MODE=offline` works with no network,
+    `WANDB_PROJECT` names the project, default ldsc-jax). A resumed run logs to the same run id
+    and skips what it has already sent (loggers.json keeps the last step and the tags sent at it)."""
+
+    def __init__(self, out: Path, resumed_step: int | None, settings: dict[str, Any], name: str, state: dict):
+        import wandb
+        self.out, self.state = out, state
+        if resumed_step is None or "id" not in state:
+            state.clear()
+            state.update(id=wandb.util.generate_id(), step=-1, tags=[])
+        config = settings["config"]
+        self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "ldsc-jax"), name=name, id=state["id"],
+                              resume="allow", dir=str(out), config=settings, job_type=config["method"],
+                              tags=[Path(str(config["map"])).stem, config["method"]])
+
+    def write(self, scalars: dict[int, dict[str, float]]) -> None:
+        for step in sorted(scalars):
+            if step < self.state["step"]:
+                continue
+            if step > self.state["step"]:
+                self.state.update(step=step, tags=[])
+            data = {tag: value for tag, value in scalars[step].items() if tag not in self.state["tags"]}
+            if data:
+                self.run.log(data, step=step)
+                self.state["tags"] += list(data)
+
+    def close(self) -> None:
+        self.run.finish()
+
+
+class RunLoggers:
+    """The loggers of one run, opened once the run knows where it starts (none: every call
+    does nothing)."""
+
+    def __init__(self, names: Sequence[str], out: Path, settings: dict[str, Any], name: str):
+        self.names, self.out, self.settings, self.name = tuple(names), out, settings, name
+        self.loggers, self.state, self.keeps_state = [], {}, "wandb" in names
+
+    def open(self, resumed_step: int | None) -> None:
+        """Start the loggers; `resumed_step`: the env step per seed of the checkpoint a resumed
+        run continues from (None: a new run)."""
+        path = self.out / STATE_FILE
+        self.state = json.loads(path.read_text()) if resumed_step is not None and path.exists() else {}
+        for logger in self.names:
+            if logger == "tensorboard":
+                self.loggers.append(TensorBoardLogger(self.out, resumed_step, self.settings))
+            elif logger == "wandb":
+                self.loggers.append(WandbLogger(self.out, resumed_step, self.settings, self.name,
+                                                self.state.setdefault("wandb", {})))
+        if self.keeps_state:
+            self._save()
+
+    def write(self, scalars: dict[int, dict[str, float]]) -> None:
+        for logger in self.loggers:
+            logger.write(scalars)
+        if self.keeps_state and self.loggers:
+            self._save()
+
+    def close(self) -> None:
+        for logger in self.loggers:
+            logger.close()
+        self.loggers = []
+
+    def _save(self) -> None:
+        write_atomic(self.out / STATE_FILE, json.dumps(self.state, indent=2))
+
+
+def forget(out: Path) -> None:
+    """Remove what loggers wrote into `out` (a run that starts over)."""
+    shutil.rmtree(out / TENSORBOARD_DIR, ignore_errors=True)
+    (out / STATE_FILE).unlink(missing_ok=True)
