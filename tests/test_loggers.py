@@ -113,8 +113,8 @@ class FakeWandb(types.ModuleType):
     def __init__(self):
         super().__init__("wandb")
         self.__spec__ = importlib.machinery.ModuleSpec("wandb", None)
-        self.runs, self.ids = [], iter(f"id{i}" for i in range(100))
-        self.util = types.SimpleNamespace(generate_id=lambda: next(self.ids))
+        self.runs = []
+        self.Settings = lambda **kwargs: kwargs
 
     def init(self, **kwargs):
         run = types.SimpleNamespace(kwargs=kwargs, logged=[], finished=False)
@@ -133,8 +133,10 @@ def test_wandb_resumes_its_run_and_sends_every_step_once(tb_straight, tmp_path, 
     runs.run(config, spec, out, progress=False, stop_after_chunks=3, desc="tiny/ddpg")
     runs.run(config, spec, out, resume=True, progress=False, desc="tiny/ddpg")
     first, second = fake.runs
-    assert first.kwargs["id"] == second.kwargs["id"] == "id0" and second.kwargs["resume"] == "allow"
+    run_id = first.kwargs["id"]
+    assert len(run_id) == 8 and second.kwargs["id"] == run_id and second.kwargs["resume"] == "allow"
     assert first.kwargs["name"] == "tiny/ddpg" and first.kwargs["dir"] == str(out)
+    assert first.kwargs["settings"]["console"] == "off"                   # our stdout and stderr stay ours
     assert first.kwargs["config"]["config"]["method"] == "ddpg" and first.finished and second.finished
     steps = [step for run in fake.runs for step, _ in run.logged]
     assert steps == sorted(steps)                                         # never back in time
@@ -150,7 +152,7 @@ def test_wandb_resumes_its_run_and_sends_every_step_once(tb_straight, tmp_path, 
     for tag, values in shown.items():
         assert sent[tag] == pytest.approx(values, rel=1e-6), tag
     kept = json.loads((out / "loggers.json").read_text())["wandb"]
-    assert kept["id"] == "id0" and kept["step"] == max(steps) == 400 and "final/success_rate" in kept["tags"]
+    assert kept["id"] == run_id and kept["step"] == max(steps) == 400 and "final/success_rate" in kept["tags"]
 
 
 def test_a_missing_logger_package_is_exit_2_before_anything_is_written(tmp_path, capsys, monkeypatch):

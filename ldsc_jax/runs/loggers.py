@@ -15,7 +15,9 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import secrets
 import shutil
+import string
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Sequence
@@ -111,11 +113,12 @@ class WandbLogger:
         self.out, self.state = out, state
         if resumed_step is None or "id" not in state:
             state.clear()
-            state.update(id=wandb.util.generate_id(), step=-1, tags=[])
+            state.update(id=_new_run_id(), step=-1, tags=[])
         config = settings["config"]
         self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "ldsc-jax"), name=name, id=state["id"],
                               resume="allow", dir=str(out), config=settings, job_type=config["method"],
-                              tags=[Path(str(config["map"])).stem, config["method"]])
+                              tags=[Path(str(config["map"])).stem, config["method"]],
+                              settings=wandb.Settings(quiet=True, console="off"))   # our streams stay ours
 
     def write(self, scalars: dict[int, dict[str, float]]) -> None:
         for step in sorted(scalars):
@@ -130,6 +133,11 @@ class WandbLogger:
 
     def close(self) -> None:
         self.run.finish()
+
+
+def _new_run_id() -> str:
+    """A W&B run id: 8 characters from [a-z0-9], as W&B makes them."""
+    return "".join(secrets.choice(string.ascii_lowercase + string.digits) for _ in range(8))
 
 
 class RunLoggers:
