@@ -35,6 +35,22 @@ def _device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
 
 
+def _host() -> str:
+    """The host's processor and core count (the backend line names JAX's devices)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{_cpu_model()}, {cores} cores"
+
+
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
     """(compile+first-run seconds, best steady-state seconds) of a jitted fn."""
     t0 = time.perf_counter()
@@ -215,8 +231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     from experiments.cli import announce_backend
-    announce_backend()
-    print(f"device {_device_name()}, jax {jax.__version__}, {platform.processor() or platform.machine()}")
+    announce_backend()            # jax, backend and devices, on stderr
+    print(f"host {_host()}")
     rows = bench_env(args.map, batches, args.steps)
     if args.json:
         with open(args.json, "w") as f:
@@ -238,7 +254,7 @@ def _main_train(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     announce_backend()
-    print(f"device {_device_name()}, jax {jax.__version__}")
+    print(f"host {_host()}")
     variants = [("base", [])]
     for v in args.variant:
         name, _, sets = v.partition(":")

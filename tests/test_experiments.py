@@ -229,8 +229,11 @@ def test_reward_curve_statistics():
 def test_env_bench_reports_both_rates(capsys):
     from experiments import bench
     assert bench.main(["env", "--map", "u_maze", "--batch", "4", "--steps", "3"]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "env" in out and "bare MJX" in out and "batch       4" in out
+    assert out.startswith("host ") and "cores" in out.splitlines()[0] and "jax" not in out.splitlines()[0]
+    assert captured.err.startswith("jax ") and captured.err.count("\n") == 1   # the backend, once
     assert bench.main(["env", "--batch", "x"]) == 2
 
 
