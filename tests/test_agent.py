@@ -189,6 +189,10 @@ def test_global_actor_waits_for_its_subgoal_then_steps(tiny_agent):
     assert not bool(three._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(2)), g, o0))
     assert bool(three._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(3)), g, o0))
     assert bool(three._actor_may_step(table.replace(trained=table.trained.at[0, 1].set(True)), g, o0))
+    chosen = LDSC(dataclasses.replace(agent.config, global_actor_waits=True, global_actor_wait_hits=0),
+                  agent.env, agent.tree)
+    assert not bool(chosen._actor_may_step(table.replace(starts_n=jnp.zeros_like(table.starts_n)), g, o0))
+    assert bool(chosen._actor_may_step(table.replace(starts_n=table.starts_n.at[0].set(1)), g, o0))
     # One learner update of the global option: its critic moves, its actor does not.
     init = jnp.zeros((agent.S, agent.O), bool).at[:, 0].set(True)
     update = jax.jit(lambda t: waits._update_learners(state.learners, state.option_data, t, state.replay, g, o0,

@@ -58,7 +58,8 @@ class LDSCConfig:
                                      # options (DSC's execute_option_in_mdp); False: only while it acts
     global_actor_waits: bool = False  # a global option's actor takes no step before its subgoal is first reached
                                      # (its critic learns from the start; DSC: both do)
-    global_actor_wait_hits: int = 1  # with global_actor_waits: goal-option hits before the actor steps (gestation: all)
+    global_actor_wait_hits: int = 1  # with global_actor_waits: goal-option hits before the actor steps (gestation: all;
+                                     # 0: until its subgoal is first chosen)
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
     curriculum_threshold: float = 0.9  # curriculum: a task is mastered once its success EMA (rate 0.1) reaches this
@@ -70,8 +71,7 @@ class LDSCConfig:
 
     def __post_init__(self):
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
-                     "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity",
-                     "global_actor_wait_hits"):
+                     "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"LDSCConfig.{name} must be a positive integer, got {value!r}")
@@ -97,6 +97,10 @@ class LDSCConfig:
         if self.option_updates not in OPTION_UPDATES:
             raise ValueError(f"LDSCConfig.option_updates must be one of {', '.join(OPTION_UPDATES)}, "
                              f"got {self.option_updates!r}")
+        if not isinstance(self.global_actor_wait_hits, int) or isinstance(self.global_actor_wait_hits, bool) \
+                or self.global_actor_wait_hits < 0:
+            raise ValueError(f"LDSCConfig.global_actor_wait_hits must be a non-negative integer, "
+                             f"got {self.global_actor_wait_hits!r}")
         if not isinstance(self.option_init_updates, int) or isinstance(self.option_init_updates, bool) \
                 or self.option_init_updates < 0:
             raise ValueError(f"LDSCConfig.option_init_updates must be a non-negative integer, "

@@ -516,12 +516,15 @@ class LDSC:
     def _actor_may_step(self, table: opt.OptionTable, g, o) -> jax.Array:
         """Whether learner (g, o)'s actor takes its step. With `global_actor_waits`, a global
         option's actor waits until its subgoal has been reached `global_actor_wait_hits` times
-        (gestation hits of the goal option) or the goal option exists: before that every
-        relabelled reward is -1, the critic's action gradient is noise, and following it drives
-        tanh into a corner of the action box (a constant, circling action)."""
+        (gestation hits of the goal option) or the goal option exists; with 0, until its subgoal
+        is first chosen. Before its first reward every relabelled reward is -1, the critic's
+        action gradient is noise, and following it drives tanh into a corner of the action box
+        (a constant, circling action)."""
         if not (self.config.global_actor_waits and self.O > 1):
             return jnp.bool_(True)
-        return (o > 0) | (table.hits[g, 1] >= self.config.global_actor_wait_hits) | table.trained[g, 1]
+        hits = self.config.global_actor_wait_hits
+        ready = table.starts_n[g] > 0 if hits == 0 else table.hits[g, 1] >= hits
+        return (o > 0) | ready | table.trained[g, 1]
 
     def _relabelled_batch(self, data: opt.OptionData, table: opt.OptionTable, buf, g, o, key):
         """(Transition [B], weight [B]): a batch of learner (g, o)'s data with its own reward,
