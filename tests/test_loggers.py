@@ -182,3 +182,27 @@ def test_a_sweep_keeps_its_loggers_for_every_run_and_on_resume():
     assert sweep_from_dict(saved).loggers == ()
     parsed, *_ = sweep_mod.parse_args(["--logger", "tensorboard", "--logger", "tensorboard", "--out", "/nonexistent/x"])
     assert parsed.loggers == ("tensorboard",)
+
+
+def test_loggers_write_off_the_training_loop_and_a_failure_stops_only_them(tmp_path, monkeypatch, capsys):
+    import threading
+    fake, release = FakeWandb(), threading.Event()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    settings = {"config": {"method": "ldsc", "map": "far_key"}, "run": {}}
+    loggers = loggers_mod.RunLoggers(("wandb",), tmp_path, settings, "far_key/ldsc")
+    loggers.open(None)
+    fake.runs[0].log = lambda data, step: (release.wait(), fake.runs[0].logged.append((step, data)))
+    loggers.write({10: {"train/success": 1.0}})              # returns while the logger is still blocked
+    assert fake.runs[0].logged == []
+    release.set()
+    loggers.close()
+    assert fake.runs[0].logged == [(10, {"train/success": 1.0})] and fake.runs[0].finished
+    broken = loggers_mod.RunLoggers(("wandb",), tmp_path / "b", settings, "far_key/ldsc")
+    (tmp_path / "b").mkdir()
+    broken.open(None)
+    fake.runs[1].log = lambda data, step: 1 / 0
+    for step in (10, 20):
+        broken.write({step: {"train/success": 1.0}})
+    broken.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "logging to wandb stopped (ZeroDivisionError" in err

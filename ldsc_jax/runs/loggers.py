@@ -1,8 +1,9 @@
 """Experiment loggers: TensorBoard event files and Weights & Biases runs that mirror a run's
 JSONL logs (episodes.jsonl and evals.jsonl stay the record).
 
-A run calls `RunLoggers.write` once per chunk with the rows it has just appended, so a logger
-costs one host write per chunk and nothing inside the compiled program. Every scalar's step is
+A run calls `RunLoggers.write` once per chunk with the rows it has just appended; the loggers
+write from a thread of their own, so they cost the training loop one queue put per chunk and
+nothing inside the compiled program. Every scalar's step is
 the env step per seed at which it happened (an episode's end, a chunk's end, an evaluation).
 A resumed run continues its loggers: TensorBoard purges the events past the checkpoint it
 resumed from (`purge_step`), and since a resume recomputes the rows after it identically, the
@@ -15,9 +16,12 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import queue
 import secrets
 import shutil
 import string
+import sys
+import threading
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Sequence
@@ -82,21 +86,27 @@ def final_scalars(final_eval: dict, step: int) -> dict[int, dict[str, float]]:
 
 
 class TensorBoardLogger:
-    """Event files in RUN/tensorboard/ (tensorboardX); a sweep's runs lie in OUT/MAP/METHOD, so
-    `tensorboard --logdir OUT` shows its methods side by side under the same tags."""
+    """Event files in RUN/tensorboard/ (tensorboardX), one event per step holding all its
+    scalars; a sweep's runs lie in OUT/MAP/METHOD, so `tensorboard --logdir OUT` shows its
+    methods side by side under the same tags."""
 
     def __init__(self, out: Path, resumed_step: int | None, settings: dict[str, Any]):
-        from tensorboardX import SummaryWriter
-        # Events at steps past the checkpoint (written before an interruption) are purged.
-        purge = None if resumed_step is None else resumed_step + 1
-        self.writer = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge, flush_secs=3600)
+        from tensorboardX import FileWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+        from tensorboardX.proto.summary_pb2 import Summary
+        from tensorboardX.summary import text
+        self.summary = Summary
+        self.writer = FileWriter(str(out / TENSORBOARD_DIR), flush_secs=3600)
         if resumed_step is None:
-            self.writer.add_text("settings", f"```\n{json.dumps(settings, indent=2)}\n```", 0)
+            self.writer.add_summary(text("settings", f"```\n{json.dumps(settings, indent=2)}\n```"), 0)
+        else:   # TensorBoard hides the events at steps past the checkpoint (an interrupted session's)
+            self.writer.add_event(Event(step=resumed_step + 1, session_log=SessionLog(status=SessionLog.START)))
 
     def write(self, scalars: dict[int, dict[str, float]]) -> None:
+        value = self.summary.Value
         for step in sorted(scalars):
-            for tag, value in scalars[step].items():
-                self.writer.add_scalar(tag, value, step)
+            self.writer.add_summary(self.summary(value=[value(tag=tag, simple_value=v)
+                                                        for tag, v in scalars[step].items()]), step)
         self.writer.flush()
 
     def close(self) -> None:
@@ -142,15 +152,21 @@ def _new_run_id() -> str:
 
 class RunLoggers:
     """The loggers of one run, opened once the run knows where it starts (none: every call
-    does nothing)."""
+    does nothing). They write from a thread of their own: `write` only queues a chunk's
+    scalars, so the training loop never waits for them; `close` waits until all is written."""
 
     def __init__(self, names: Sequence[str], out: Path, settings: dict[str, Any], name: str):
         self.names, self.out, self.settings, self.name = tuple(names), out, settings, name
         self.loggers, self.state, self.keeps_state = [], {}, "wandb" in names
+        self.queue: queue.Queue | None = None
+        self.thread: threading.Thread | None = None
+        self.failed = False
 
     def open(self, resumed_step: int | None) -> None:
         """Start the loggers; `resumed_step`: the env step per seed of the checkpoint a resumed
         run continues from (None: a new run)."""
+        if not self.names:
+            return
         path = self.out / STATE_FILE
         self.state = json.loads(path.read_text()) if resumed_step is not None and path.exists() else {}
         for logger in self.names:
@@ -161,17 +177,36 @@ class RunLoggers:
                                                 self.state.setdefault("wandb", {})))
         if self.keeps_state:
             self._save()
+        self.queue = queue.Queue()
+        self.thread = threading.Thread(target=self._drain, name="ldsc-loggers", daemon=True)
+        self.thread.start()
 
     def write(self, scalars: dict[int, dict[str, float]]) -> None:
-        for logger in self.loggers:
-            logger.write(scalars)
-        if self.keeps_state and self.loggers:
-            self._save()
+        if self.queue is not None and scalars:
+            self.queue.put(scalars)
 
     def close(self) -> None:
+        if self.thread is not None:
+            self.queue.put(None)
+            self.thread.join()
+            self.thread = self.queue = None
         for logger in self.loggers:
             logger.close()
         self.loggers = []
+
+    def _drain(self) -> None:
+        while (scalars := self.queue.get()) is not None:
+            if self.failed:
+                continue
+            try:
+                for logger in self.loggers:
+                    logger.write(scalars)
+                if self.keeps_state:
+                    self._save()
+            except Exception as err:     # a logger's failure stops the loggers, never the run
+                self.failed = True
+                print(f"warning: {self.out}: logging to {', '.join(self.names)} stopped ({type(err).__name__}: "
+                      f"{err}); the JSONL logs go on", file=sys.stderr)
 
     def _save(self) -> None:
         write_atomic(self.out / STATE_FILE, json.dumps(self.state, indent=2))
