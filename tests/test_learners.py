@@ -308,6 +308,21 @@ def test_ddpg_critic_only_step_keeps_the_actor():
                            state.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
 
 
+def test_actor_adam_epsilon_sets_how_far_a_small_gradient_moves_the_actor():
+    # Adam's first step is lr * g / (|g| + eps): about lr for every parameter with the default
+    # epsilon, whatever the gradient's size; far less than lr once eps dwarfs the gradient.
+    batch = random_ddpg_batch(1)
+    moved = {}
+    for eps in (1e-8, 1e3):
+        config = dataclasses.replace(SMALL_DDPG, actor_adam_eps=eps)
+        state = ddpg_state_with_distinct_targets(jax.random.PRNGKey(0), config)
+        new, _ = ddpg.update(state, config, batch, jnp.ones(16))
+        moved[eps] = max(float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(new.actor_params),
+                                                                    jax.tree.leaves(state.actor_params)))
+    assert moved[1e-8] == pytest.approx(SMALL_DDPG.actor_lr, rel=0.01)
+    assert moved[1e3] < SMALL_DDPG.actor_lr / 100
+
+
 def test_layer_norm_actor_by_hand_and_out_of_saturation():
     config = ddpg.DDPGConfig(hidden=(16, 16))
     plain = ddpg_init(jax.random.PRNGKey(3), dataclasses.replace(config, actor_norm="none"), 3, 2)

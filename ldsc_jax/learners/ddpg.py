@@ -28,6 +28,8 @@ class DDPGConfig:
     hidden: Sequence[int] = (400, 300)  # actor and critic hidden widths
     actor_norm: str = "layer"  # after each hidden ReLU of the actor: "none", "layer" or "batch" (DSC: batch)
     actor_lr: float = 1e-4
+    actor_adam_eps: float = 1e-8  # Adam's epsilon for the actor (PyTorch's and optax's default); a larger one
+                                  # makes steps scale with small gradients instead of being ~actor_lr each
     critic_lr: float = 1e-3
     critic_weight_decay: float = 1e-2  # PyTorch-Adam-style L2: wd * params added to the gradient
     tau: float = 0.01  # target <- tau * online + (1 - tau) * target
@@ -71,7 +73,7 @@ def _critic(config: DDPGConfig) -> Critic:
 
 
 def _optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
-    actor_tx = optax.adam(config.actor_lr)
+    actor_tx = optax.adam(config.actor_lr, eps=config.actor_adam_eps)
     critic_tx = optax.chain(
         optax.add_decayed_weights(config.critic_weight_decay), optax.adam(config.critic_lr)
     )

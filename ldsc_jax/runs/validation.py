@@ -13,7 +13,7 @@ from ldsc_jax.runs.spec import BadInput
 
 
 # Fields that must be strictly positive wherever they appear (learning rates, batch sizes, target rates).
-POSITIVE = ("lr", "actor_lr", "critic_lr", "batch_size", "tau")
+POSITIVE = ("lr", "actor_lr", "critic_lr", "batch_size", "tau", "actor_adam_eps")
 
 
 def validate_config(config: ExperimentConfig) -> None:
