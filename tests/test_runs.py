@@ -103,7 +103,8 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight
 
 
 def test_bad_sizes_exit_2_before_anything_is_created(tmp_path, capsys):
-    for bad in ("ddpg.hidden=[0]", "option_dqn.hidden=[]", "ddpg.batch_size=0", "ddpg.actor_lr=-1"):
+    for bad in ("ddpg.hidden=[0]", "option_dqn.hidden=[]", "ddpg.batch_size=0", "ddpg.actor_lr=-1",
+                "ddpg.actor_adam_eps=0", "global_actor_wait_hits=-1"):
         out = tmp_path / bad.split("=")[0]
         assert train_mod.main(ARGS + ["--set", bad, "--out", str(out)]) == 2
         err = capsys.readouterr().err
