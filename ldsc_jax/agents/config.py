@@ -97,14 +97,10 @@ class LDSCConfig:
         if self.option_updates not in OPTION_UPDATES:
             raise ValueError(f"LDSCConfig.option_updates must be one of {', '.join(OPTION_UPDATES)}, "
                              f"got {self.option_updates!r}")
-        if not isinstance(self.global_actor_wait_hits, int) or isinstance(self.global_actor_wait_hits, bool) \
-                or self.global_actor_wait_hits < 0:
-            raise ValueError(f"LDSCConfig.global_actor_wait_hits must be a non-negative integer, "
-                             f"got {self.global_actor_wait_hits!r}")
-        if not isinstance(self.option_init_updates, int) or isinstance(self.option_init_updates, bool) \
-                or self.option_init_updates < 0:
-            raise ValueError(f"LDSCConfig.option_init_updates must be a non-negative integer, "
-                             f"got {self.option_init_updates!r}")
+        for name in ("option_init_updates", "global_actor_wait_hits"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"LDSCConfig.{name} must be a non-negative integer, got {value!r}")
         for name in ("schedule_steps", "option_memory"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):

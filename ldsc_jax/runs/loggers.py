@@ -120,7 +120,7 @@ class WandbLogger:
 
     def __init__(self, out: Path, resumed_step: int | None, settings: dict[str, Any], name: str, state: dict):
         import wandb
-        self.out, self.state = out, state
+        self.state = state
         if resumed_step is None or "id" not in state:
             state.clear()
             state.update(id=_new_run_id(), step=-1, tags=[])
