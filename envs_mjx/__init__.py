@@ -6,11 +6,12 @@ import dataclasses
 from pathlib import Path
 
 from envs_mjx.layout import LayoutError, MapObject, MapSpec, load_layout, parse_layout
-from envs_mjx.point_robot import EnvState, PhysicsConfig, PointMazeEnv, build_mjcf
+from envs_mjx.point_robot import EnvState, MazeParams, Padding, PhysicsConfig, PointMazeEnv, build_mjcf
 
 MAPS_DIR = Path(__file__).parent / "maps"
 
 __all__ = ["make", "names", "map_path", "load_spec", "PointMazeEnv", "EnvState", "PhysicsConfig",
+           "Padding", "MazeParams",
            "MapSpec", "MapObject", "LayoutError", "load_layout", "parse_layout", "build_mjcf"]
 
 
@@ -36,11 +37,12 @@ def load_spec(name_or_path: str | Path) -> MapSpec:
 
 
 def make(name_or_path: str | Path, *, time_limit: int | None = None,
-         physics: PhysicsConfig | None = None, **physics_overrides) -> PointMazeEnv:
+         physics: PhysicsConfig | None = None, padding: Padding | None = None, **physics_overrides) -> PointMazeEnv:
     """Build a maze environment from a shipped map name or a layout-file path.
 
-    `time_limit` overrides the map's episode length; other keyword arguments override
-    `PhysicsConfig` fields (e.g. `frame_skip=5`).
+    `time_limit` overrides the map's episode length; `padding` builds it to a grid's common
+    counts (see `Padding`); other keyword arguments override `PhysicsConfig` fields (e.g.
+    `frame_skip=5`).
     """
     physics = physics or PhysicsConfig()
     unknown = set(physics_overrides) - {f.name for f in dataclasses.fields(PhysicsConfig)}
@@ -48,4 +50,4 @@ def make(name_or_path: str | Path, *, time_limit: int | None = None,
         raise TypeError(f"make(): unknown override(s) {sorted(unknown)}; "
                         f"PhysicsConfig fields are {[f.name for f in dataclasses.fields(PhysicsConfig)]}")
     physics = dataclasses.replace(physics, **physics_overrides)
-    return PointMazeEnv(load_spec(name_or_path), physics, time_limit)
+    return PointMazeEnv(load_spec(name_or_path), physics, time_limit, padding)

@@ -18,6 +18,7 @@ Only robot-wall pairs collide.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import jax
 import jax.numpy as jnp
@@ -46,6 +47,41 @@ class PhysicsConfig:
     ls_iterations: int = 4
 
 
+GEOMETRY = ("geom_pos", "geom_size", "geom_aabb", "geom_rbound")   # the model leaves that differ between maps
+PARKED = 1000.0   # where padding walls and padding subgoals lie: far outside every map
+
+
+@dataclasses.dataclass(frozen=True)
+class Padding:
+    """Common counts that several maps are padded to so that one compiled program steps them all:
+    walls (extra ones parked far away), subgoals (extra ones never achievable) and start cells."""
+
+    walls: int
+    subgoals: int
+    starts: int
+
+    @classmethod
+    def covering(cls, specs) -> "Padding":
+        """The smallest padding that holds every map of `specs`."""
+        return cls(walls=max(len(s.walls) for s in specs), subgoals=max(len(s.objects) for s in specs),
+                   starts=max(len(s.starts) for s in specs))
+
+
+@struct.dataclass
+class MazeParams:
+    """What differs between the maps of one padded grid, as arrays (vmapped over with the state)."""
+
+    geometry: dict            # GEOMETRY leaves of the MJX model: the walls (and the floor)
+    subgoal_positions: jax.Array   # [S, 2]
+    requires: jax.Array       # [S, S] bool: requires[i, j], subgoal i needs j first
+    starts: jax.Array         # [K, 2] start cells; the first n_starts are the map's
+    n_starts: jax.Array       # int32
+    final_index: jax.Array    # int32
+    time_limit: jax.Array     # int32
+    success_radius: jax.Array  # float32
+    start_noise: jax.Array    # float32
+
+
 @struct.dataclass
 class EnvState:
     """One environment's state; every field gains a leading axis under vmap."""
@@ -60,21 +96,30 @@ class EnvState:
     steps: jax.Array      # env steps taken in this episode
 
 
-def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig()) -> str:
-    """MJCF of the maze: merged wall boxes, the robot, and non-colliding object markers."""
+def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(), walls: int | None = None) -> str:
+    """MJCF of the maze: merged wall boxes, the robot, and non-colliding object markers.
+
+    With `walls`, the model of a padded grid: that many walls (the extra ones parked far
+    away), no markers and one model name, so the models of all maps differ only in GEOMETRY."""
     xmin, xmax, ymin, ymax = spec.extent
     cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
     half = max(xmax - xmin, ymax - ymin) / 2 + 1
-    walls = "\n".join(
+    boxes = list(spec.walls)
+    if walls is not None:
+        if walls < len(boxes):
+            raise ValueError(f"map {spec.name!r} has {len(boxes)} walls, more than the padding's {walls}")
+        boxes += [(PARKED + 10 * i, PARKED, 0.5, 0.5) for i in range(walls - len(boxes))]
+    wall_xml = "\n".join(
         f'    <geom name="wall{i}" type="box" size="{hx:g} {hy:g} 0.5" pos="{x:g} {y:g} 0.5" '
         f'contype="0" conaffinity="1" rgba="0.45 0.35 0.3 1"/>'
-        for i, (x, y, hx, hy) in enumerate(spec.walls))
-    markers = "\n".join(
+        for i, (x, y, hx, hy) in enumerate(boxes))
+    markers = "" if walls is not None else "\n".join(
         f'    <site name="{o.name}" type="sphere" size="{spec.success_radius:g}" pos="{o.pos[0]:g} {o.pos[1]:g} 0.5" '
         f'rgba="{" ".join(f"{c:g}" for c in COLORS[o.color])} 0.6"/>'
         for o in spec.objects)
     p = physics
-    return f"""<mujoco model="{spec.name}">
+    model_name = spec.name if walls is None else "maze"
+    return f"""<mujoco model="{model_name}">
   <option timestep="{p.timestep:g}" integrator="Euler" gravity="0 0 0"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}">
     <flag eulerdamp="disable"/>
@@ -83,7 +128,7 @@ def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig()) -> str:
   <worldbody>
     <light pos="{cx:g} {cy:g} 30" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="{half:g} {half:g} 0.1" pos="{cx:g} {cy:g} 0" rgba="0.9 0.9 0.85 1"/>
-{walls}
+{wall_xml}
 {markers}
     <body name="robot" pos="0 0 0.5">
       <joint name="x" type="slide" axis="1 0 0"/>
@@ -125,29 +170,59 @@ class PointMazeEnv:
     achieves the final goal, which ends the episode; the episode is truncated at
     `time_limit` steps. A subgoal is achieved when the robot's centre comes within
     `success_radius` of its object while all the subgoals it requires are achieved.
+
+    With `padding`, the map is built to common counts (see `Padding`): padding subgoals come
+    after the map's own (never achievable: each requires itself), so several maps padded alike
+    have one program, and `bind(params)` gives the env of any of them from its `MazeParams`.
     """
 
     action_size = 2
     robot_obs_size = 7   # x, y, cos(theta), sin(theta), xdot, ydot, thetadot; the subgoal flags follow
 
     def __init__(self, spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(),
-                 time_limit: int | None = None):
+                 time_limit: int | None = None, padding: Padding | None = None):
         self.spec = spec
         self.physics = physics
+        self.padding = padding
         self.time_limit = int(time_limit if time_limit is not None else spec.time_limit)
-        self.mj_model = mujoco.MjModel.from_xml_string(build_mjcf(spec, physics))
+        self.mj_model = mujoco.MjModel.from_xml_string(
+            build_mjcf(spec, physics, walls=None if padding is None else padding.walls))
         self.mjx_model = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.mj_model)
-        self.subgoal_names = spec.subgoal_names
+        n_own = len(spec.objects)
+        n_pad = 0 if padding is None else padding.subgoals - n_own
+        if n_pad < 0 or (padding is not None and padding.starts < len(spec.starts)):
+            raise ValueError(f"map {spec.name!r} ({n_own} subgoals, {len(spec.starts)} starts) does not fit {padding}")
+        self.subgoal_names = spec.subgoal_names + tuple(f"_padding{i}" for i in range(n_pad))
         self.final_index = spec.final_index
-        self.subgoal_positions = np.array([o.pos for o in spec.objects], np.float32)
+        self.subgoal_positions = np.array([o.pos for o in spec.objects] + [(PARKED, PARKED)] * n_pad, np.float32)
         index = {n: i for i, n in enumerate(self.subgoal_names)}
-        req = np.zeros((len(spec.objects),) * 2, bool)
+        req = np.zeros((len(self.subgoal_names),) * 2, bool)
         for i, o in enumerate(spec.objects):
             req[i, [index[r] for r in o.requires]] = True
+        req[np.arange(n_own, n_own + n_pad), np.arange(n_own, n_own + n_pad)] = True
         self.requires = req                      # requires[i, j]: subgoal i needs j first
         self.starts = np.array(spec.starts, np.float32)
         self.observation_size = self.robot_obs_size + len(self.subgoal_names)
+        n_starts = len(spec.starts) if padding is None else padding.starts
+        starts = np.concatenate([self.starts, np.repeat(self.starts[:1], n_starts - len(self.starts), axis=0)])
+        self.params = MazeParams(
+            geometry={f: np.asarray(getattr(self.mj_model, f), np.float32) for f in GEOMETRY},
+            subgoal_positions=self.subgoal_positions, requires=self.requires, starts=starts,
+            n_starts=np.int32(len(spec.starts)), final_index=np.int32(self.final_index),
+            time_limit=np.int32(self.time_limit), success_radius=np.float32(spec.success_radius),
+            start_noise=np.float32(spec.start_noise))
+        self._bound = False
+
+    def bind(self, params: MazeParams) -> "PointMazeEnv":
+        """This env with another map's `MazeParams` (arrays, possibly traced under vmap): the map
+        must be padded like this one. Static facts (names, sizes, `time_limit` for scan lengths)
+        stay this env's."""
+        env = copy.copy(self)
+        env.params = params
+        env.mjx_model = self.mjx_model.replace(**params.geometry)
+        env._bound = True
+        return env
 
     @property
     def name(self) -> str:
@@ -162,8 +237,9 @@ class PointMazeEnv:
 
     def update_achieved(self, xy: jax.Array, achieved: jax.Array) -> jax.Array:
         """Subgoal flags after the robot is at `xy`: reached objects whose prerequisites hold."""
-        near = jnp.linalg.norm(xy[None, :] - self.subgoal_positions, axis=-1) <= self.spec.success_radius
-        ready = ~jnp.any(self.requires & ~achieved[None, :], axis=-1)
+        p = self.params
+        near = jnp.linalg.norm(xy[None, :] - p.subgoal_positions, axis=-1) <= p.success_radius
+        ready = ~jnp.any(p.requires & ~achieved[None, :], axis=-1)
         return achieved | (near & ready)
 
     def achieved(self, state: EnvState) -> jax.Array:
@@ -173,9 +249,11 @@ class PointMazeEnv:
     def reset(self, key: jax.Array) -> EnvState:
         """A start state drawn as in DSC: a start cell plus U(-noise, noise) on x, y, heading
         and N(0, 0.1^2) velocities."""
+        p = self.params
         k_start, k_pos, k_vel = jax.random.split(key, 3)
-        start = jnp.asarray(self.starts)[jax.random.randint(k_start, (), 0, len(self.starts))]
-        noise = self.spec.start_noise
+        n_starts = p.n_starts if self._bound else len(self.starts)
+        start = jnp.asarray(p.starts)[jax.random.randint(k_start, (), 0, n_starts)]
+        noise = p.start_noise
         qpos = jnp.concatenate([start, jnp.zeros(1)]) + jax.random.uniform(k_pos, (3,), minval=-noise, maxval=noise)
         qvel = 0.1 * jax.random.normal(k_vel, (3,))
         data = self._data0.replace(qpos=qpos, qvel=qvel)
@@ -198,9 +276,9 @@ class PointMazeEnv:
         """One env step. Stepping a finished episode is allowed; `auto_reset_step` resets on `done`."""
         data = self.physics_step(state.data, action)
         achieved = self.update_achieved(data.qpos[:2], state.achieved)
-        terminated = achieved[self.final_index]
+        terminated = achieved[self.params.final_index]
         steps = state.steps + 1
-        truncated = (steps >= self.time_limit) & ~terminated
+        truncated = (steps >= self.params.time_limit) & ~terminated
         reward = jnp.where(terminated, 0.0, -1.0).astype(jnp.float32)
         return EnvState(data=data, obs=self.observe(data, achieved), reward=reward,
                         done=terminated | truncated, terminated=terminated, truncated=truncated,

@@ -24,7 +24,7 @@ from jax.sharding import PartitionSpec as P
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig
-from ldsc_jax.agents.ldsc import LDSC, LDSCState, load_env_tree
+from ldsc_jax.agents.ldsc import LDSC, GridPadding, LDSCState, Problem, load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
 from ldsc_jax.agents.types import Agent, StepInfo
@@ -66,23 +66,33 @@ class Trainer:
     does not divide n_seeds, see `sharding.devices_for`)."""
 
     def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None):
-        self.config, self.n_seeds, self.chunk_steps = config, n_seeds, chunk_steps
-        self.devices = devices_for(n_seeds, devices)
+        env = envs_mjx.make(config.map, time_limit=config.time_limit)
+        tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
+        agent = build_agent(config, env, tree)
+        self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices)
+
+    def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
+               chunk_steps: int, devices: int | None) -> None:
+        """The programs of `agent` run on one element per (problem, seed number) pair."""
+        self.config, self.n_seeds, self.chunk_steps = config, len(problems), chunk_steps
+        self.devices = devices_for(self.n_seeds, devices)
         self.mesh = seed_mesh(self.devices)
         self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
         self.method = get_method(config.method)
-        self.env = envs_mjx.make(config.map, time_limit=config.time_limit)
-        self.tree = load_env_tree(self.env, config.tree) if self.method.uses_tree else None
-        self.agent: Agent = LDSC(config.agent, self.env, self.tree, config.method) if self.method.skill_chaining \
-            else OptionCritic(config.option_critic, self.env)
+        self.env, self.tree, self.agent = env, tree, agent
+        # What each element solves (`agent.bind`) and its seed number, laid out like the state.
+        self.problems = jax.device_put(jax.tree.map(lambda *xs: jnp.stack(xs), *problems), self.sharding)
+        self.seed_numbers = jax.device_put(jnp.asarray(seeds, jnp.int32), self.sharding)
+        # [seeds] each element's episode length (a failed evaluation episode counts as this).
+        self.time_limits = np.array([int((p.env if isinstance(p, Problem) else p).time_limit) for p in problems])
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
-        self._init = per_device(self._init_impl, mesh, (P(), P()), seeds)
-        self._chunk = per_device(self._train_chunk, mesh, seeds, (seeds, steps_seeds), donate_argnums=0)
-        self._structural = per_device(jax.vmap(self.agent.structural_update), mesh, seeds, seeds, donate_argnums=0)
-        self._fill = per_device(self._fill_one_seed, mesh, seeds, seeds, donate_argnums=0) \
-            if self.method.skill_chaining else None
-        self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, P(), P()), seeds)
+        self._init = per_device(self._init_impl, mesh, (P(), seeds, seeds), seeds)
+        self._chunk = per_device(self._train_chunk, mesh, (seeds, seeds), (seeds, steps_seeds), donate_argnums=0)
+        self._structural = per_device(self._structural_impl, mesh, (seeds, seeds), seeds, donate_argnums=0)
+        self._fill = per_device(self._fill_one_seed, mesh, (seeds, seeds), seeds, donate_argnums=0) \
+            if hasattr(agent, "fill_option_data") else None
+        self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, seeds, P(), P()), seeds)
         self._nonfinite = per_device(jax.vmap(nonfinite_parameters), mesh, seeds, seeds)
         self._put_seed = jax.jit(lambda state, s, one: jax.tree.map(lambda x, y: x.at[s].set(y), state, one),
                                  donate_argnums=0)
@@ -90,15 +100,13 @@ class Trainer:
         self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
-        """Independent initial states of seeds first_seed.., keyed by `fold_in(key, seed)`, so
-        seed i starts the same whether it runs alone or in a batch, on any number of devices."""
-        return self._init(key, jnp.int32(first_seed))
+        """Independent initial states, element i keyed by `fold_in(key, its seed number)` (seeds
+        first_seed.. of a run), so a seed starts the same whether it runs alone or in a batch,
+        on any number of devices."""
+        return self._init(key, self.seed_numbers + jnp.int32(first_seed), self.problems)
 
-    def _init_impl(self, key: jax.Array, first_seed: jax.Array) -> LDSCState:
-        """The seeds of this device: the block at its position along the mesh."""
-        local = self.n_seeds // self.devices
-        seeds = first_seed + jax.lax.axis_index(AXIS) * local + jnp.arange(local)
-        return jax.vmap(lambda i: self.agent.init(jax.random.fold_in(key, i)))(seeds)
+    def _init_impl(self, key: jax.Array, seeds: jax.Array, problems) -> LDSCState:
+        return jax.vmap(lambda i, p: self.agent.bind(p).init(jax.random.fold_in(key, i)))(seeds, problems)
 
     def abstract_state(self) -> LDSCState:
         """Shapes, dtypes and this trainer's shardings of the state, without computing it
@@ -114,7 +122,7 @@ class Trainer:
         took. The structural programs compile at their first use (many runs never need them);
         `compile_s` adds up every compile of this trainer, which a run reports apart from its
         training time."""
-        self._chunk = self._compiled(self._chunk, self.abstract_state())
+        self._chunk = self._compiled(self._chunk, self.abstract_state(), self.problems)
         return self.compile_s
 
     def _compiled(self, program, *args):
@@ -126,18 +134,21 @@ class Trainer:
         self.compile_s += time.perf_counter() - t0
         return compiled
 
-    def _train_chunk(self, state: LDSCState) -> tuple[LDSCState, StepInfo]:
-        step = jax.vmap(lambda s: self.agent.step(s, learn=True, explore=True))
-        return jax.lax.scan(lambda s, _: step(s), state, None, length=self.chunk_steps)
+    def _train_chunk(self, state: LDSCState, problems) -> tuple[LDSCState, StepInfo]:
+        step = jax.vmap(lambda s, p: self.agent.bind(p).step(s, learn=True, explore=True))
+        return jax.lax.scan(lambda s, _: step(s, problems), state, None, length=self.chunk_steps)
+
+    def _structural_impl(self, state: LDSCState, problems) -> LDSCState:
+        return jax.vmap(lambda s, p: self.agent.bind(p).structural_update(s))(state, problems)
 
     def train_chunk(self, state: LDSCState) -> tuple[LDSCState, EpisodeLog]:
         """Advance every seed `chunk_steps` env steps, then do any pending structural work."""
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
-        state, info = self._chunk(state)
+        state, info = self._chunk(state, self.problems)
         return self.structural(state), self._episodes(info, start_steps, start_episodes)
 
-    def _fill_one_seed(self, state: LDSCState) -> LDSCState:
+    def _fill_one_seed(self, state: LDSCState, problems) -> LDSCState:
         """One new option's data and first steps, for the first seed of this device that has one
         pending; the other seeds are untouched and cost nothing (the work is not vmapped over
         seeds, so a call costs one seed's work whatever the batch)."""
@@ -145,7 +156,8 @@ class Trainer:
         s = jnp.argmax(pending)
 
         def fill(state):
-            one = self.agent.fill_option_data(jax.tree.map(lambda x: x[s], state))
+            agent = self.agent.bind(jax.tree.map(lambda x: x[s], problems))
+            one = agent.fill_option_data(jax.tree.map(lambda x: x[s], state))
             return jax.tree.map(lambda x, y: x.at[s].set(y), state, one)
         return jax.lax.cond(pending.any(), fill, lambda state: state, state)
 
@@ -153,11 +165,11 @@ class Trainer:
         """The rare structural work between chunks: classifier fits and new options (when some
         seed asked for them), then the data of each new option, one option per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
-            self._structural = self._compiled(self._structural, state)
-            state = self._structural(state)
+            self._structural = self._compiled(self._structural, state, self.problems)
+            state = self._structural(state, self.problems)
         while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):
-            self._fill = self._compiled(self._fill, state)
-            state = self._fill(state)
+            self._fill = self._compiled(self._fill, state, self.problems)
+            state = self._fill(state, self.problems)
         return state
 
     def nonfinite_seeds(self, state: LDSCState) -> np.ndarray:
@@ -195,9 +207,9 @@ class Trainer:
     def task_names(self) -> tuple[str, ...]:
         return self.tree.instructions if self.tree is not None else ("reach the goal",)
 
-    def _episode(self, s: LDSCState, key: jax.Array, task: jax.Array, path: bool):
+    def _episode(self, s: LDSCState, problem, key: jax.Array, task: jax.Array, path: bool):
         """One greedy, noise-free episode of one seed: the info of its last step (and the path)."""
-        agent = self.agent
+        agent = self.agent.bind(problem)
         s = agent.begin_episode(s, key, task)
 
         def body(carry, _):
@@ -208,27 +220,28 @@ class Trainer:
             return (s2, done | info.episode_done, out), ((info.xy, info.option, info.subgoal) if path else None)
 
         out0 = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: agent.step(s, learn=False, explore=False)[1]))
-        (_, _, out), trace = jax.lax.scan(body, (s, jnp.bool_(False), out0), None, length=self.env.time_limit)
+        (_, _, out), trace = jax.lax.scan(body, (s, jnp.bool_(False), out0), None,
+                                         length=int(self.time_limits.max()))
         return out, trace
 
-    def _evaluate_impl(self, state: LDSCState, key: jax.Array, task: jax.Array):
+    def _evaluate_impl(self, state: LDSCState, problems, key: jax.Array, task: jax.Array):
         # Derived from each seed's own key, so a seed evaluates the same alone or in a batch.
         tag = jax.random.bits(key, dtype=jnp.uint32)
         keys = jax.vmap(lambda k: jax.random.fold_in(k, tag))(state.key)
-        return jax.vmap(lambda s, k: self._episode(s, k, task, path=True))(state, keys)
+        return jax.vmap(lambda s, p, k: self._episode(s, p, k, task, path=True))(state, problems, keys)
 
-    def _evaluate_many_impl(self, state: LDSCState, key: jax.Array, n_episodes: int):
+    def _evaluate_many_impl(self, state: LDSCState, problems, key: jax.Array, n_episodes: int):
         """[seeds, tasks, episodes] outcomes: every task n_episodes times, all in one program."""
         tag = jax.random.bits(key, dtype=jnp.uint32)
         tasks = jnp.repeat(jnp.arange(self.n_tasks, dtype=jnp.int32), n_episodes)
 
-        def per_seed(s: LDSCState):
+        def per_seed(s: LDSCState, problem):
             base = jax.random.fold_in(s.key, tag)
             keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(tasks.shape[0]))
-            out, _ = jax.vmap(lambda k, t: self._episode(s, k, t, path=False))(keys, tasks)
+            out, _ = jax.vmap(lambda k, t: self._episode(s, problem, k, t, path=False))(keys, tasks)
             return jax.tree.map(lambda x: x.reshape((self.n_tasks, n_episodes) + x.shape[1:]), out)
 
-        return jax.vmap(per_seed)(state)
+        return jax.vmap(per_seed)(state, problems)
 
     def evaluate_many(self, state: LDSCState, key: jax.Array, n_episodes: int) -> dict[str, np.ndarray]:
         """Greedy, noise-free evaluation of every task, `n_episodes` episodes each, in one compiled
@@ -236,9 +249,9 @@ class Trainer:
         if n_episodes not in self._evaluate_many:
             seeds = P(AXIS)
             self._evaluate_many[n_episodes] = per_device(
-                lambda s, k: self._evaluate_many_impl(s, k, n_episodes), self.mesh, (seeds, P()), seeds)
-        out = to_host(self._evaluate_many[n_episodes](self.shard(state), key))
-        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
+                lambda s, p, k: self._evaluate_many_impl(s, p, k, n_episodes), self.mesh, (seeds, seeds, P()), seeds)
+        out = to_host(self._evaluate_many[n_episodes](self.shard(state), self.problems, key))
+        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.time_limits[:, None, None]),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached)
 
     def evaluate(self, state: LDSCState, key: jax.Array | None = None, task: int = 0) -> dict[str, np.ndarray]:
@@ -246,10 +259,54 @@ class Trainer:
         if not 0 <= task < self.n_tasks:
             raise ValueError(f"task {task} out of range: the tree has {self.n_tasks} task(s)")
         key = jax.random.PRNGKey(12345) if key is None else key
-        out, (xy, option, subgoal) = to_host(self._evaluate(self.shard(state), key, jnp.int32(task)))
-        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.env.time_limit),
+        out, (xy, option, subgoal) = to_host(self._evaluate(self.shard(state), self.problems, key, jnp.int32(task)))
+        return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.time_limits),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached,
                     xy=xy, option=option, subgoal=subgoal)
+
+
+class GridTrainer(Trainer):
+    """One compiled program for several (map, method, tree) cells of the LDSC family, `n_seeds`
+    seeds each: element i is cell `element_cell[i]` with seed number `seed_numbers[i]`.
+
+    Maps, methods and trees are data (`LDSC.bind`): every cell is padded to `padding` (by
+    default the smallest that covers them), so the grid has one shape whatever its cells. An
+    element's random streams come from its own seed number alone, so its results do not depend
+    on what else the batch holds, given the same padding. The cells must share one agent config
+    (`ExperimentConfig.agent`, including `schedule_steps`)."""
+
+    def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
+                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0):
+        configs = list(configs)
+        if not configs:
+            raise ValueError("a grid needs at least one cell")
+        for c in configs:
+            if not get_method(c.method).skill_chaining:
+                raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
+            if c.agent != configs[0].agent:
+                raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
+                                 "agent settings; a grid shares one (run them as separate grids)")
+        specs = [envs_mjx.load_spec(c.map) for c in configs]
+        plain = [envs_mjx.make(c.map, time_limit=c.time_limit) for c in configs]
+        trees = [load_env_tree(env, c.tree) if get_method(c.method).uses_tree else None for c, env in zip(configs, plain)]
+        if padding is None:
+            shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
+            padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
+                                  plans=max(s[1] for s in shapes))
+        envs = [envs_mjx.make(c.map, time_limit=c.time_limit, padding=padding.env) for c in configs]
+        agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
+        self.cells, self.padding, self.cell_agents = configs, padding, agents
+        self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)
+        seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
+        self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
+                    seeds, chunk_steps, devices)
+
+
+def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None) -> Agent:
+    """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic)."""
+    if get_method(config.method).skill_chaining:
+        return LDSC(config.agent, env, tree, config.method, padding)
+    return OptionCritic(config.option_critic, env)
 
 
 def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None) -> Trainer:

@@ -65,7 +65,8 @@ def main(argv=None) -> None:
     for name in args.maps:
         env = envs_mjx.make(name)
         if args.start:
-            env.starts = np.array([[float(v) for v in args.start.split(",")]], np.float32)
+            start = np.array([[float(v) for v in args.start.split(",")]], np.float32)
+            env = env.bind(env.params.replace(starts=start, n_starts=np.int32(1)))
         achieved = None
         if args.achieved:
             unknown = set(args.achieved.split(",")) - set(env.subgoal_names)

@@ -64,7 +64,7 @@ def test_each_task_follows_its_own_plans_and_detours_are_allowed():
     env = envs_mjx.make(str(DATA / "two_task_room.toml"))
     tree = load_env_tree(env, str(DATA / "two_task_room_tree.json"))
     agent = LDSC(LDSCConfig(), env, tree)   # subgoals: key, goal
-    assert agent.T == 2 and agent.follow_plan and agent.task_input == 2
+    assert agent.T == 2 and bool(agent.problem.follow_plan) and agent.task_input == 2
     assert walk(agent, env, 0) == [False, True]                  # task 0: straight to the goal
     assert walk(agent, env, 0, ["key"]) == [False, True]         # the key is a detour, not a breach
     assert walk(agent, env, 1) == [True, False]                  # task 1: the key first
@@ -86,7 +86,7 @@ def test_more_subgoals_than_the_node_table_allows():
     tree = parse_tree({"format": FORMAT_VERSION, "map": env.name, "subgoals": {},
                        "tasks": [{"instruction": "all", "plans": [plan]}]}, map_subgoals(env))
     agent = LDSC(LDSCConfig(), env, tree)
-    assert agent.plans.shape == (1, 1, n) and agent.tree_subgoals.all()
+    assert agent.problem.plans.shape == (1, 1, n) and agent.problem.tree_subgoals.all()
     state, info = jax.eval_shape(agent.step, jax.eval_shape(agent.init, jax.random.PRNGKey(0)))
     assert state.options.trained.shape == (n, agent.O)
 

@@ -10,12 +10,15 @@ new option's data) runs between training chunks.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs_mjx.point_robot import EnvState, PointMazeEnv
+from envs_mjx.point_robot import EnvState, MazeParams, Padding, PointMazeEnv
 from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
@@ -133,6 +136,33 @@ class LDSCState:
     task_stage: jax.Array           # int32: curriculum schedule, tasks 0..stage are being trained
 
 
+@dataclasses.dataclass(frozen=True)
+class GridPadding:
+    """Common counts of a grid's agents: the maps' (`env`), tasks and plans per task. In a padded
+    agent every method has 1 + max_options option slots (DDPG uses only slot 0)."""
+
+    env: Padding
+    tasks: int = 1
+    plans: int = 1
+
+
+@struct.dataclass
+class Problem:
+    """What differs between the agents of one compiled grid (map, method, tree), as arrays;
+    `LDSC.bind` gives the agent of any of them."""
+
+    env: MazeParams
+    plans: jax.Array            # [T, P, L] int32: subgoal of step l of plan p of task t, -1 padding
+    plan_len: jax.Array         # [T, P] int32
+    plan_members: jax.Array     # [T, P, S] bool
+    tracked: jax.Array          # [S] bool: achieving it ends the active subgoal (the tree's subgoals; DSC: the goal)
+    tree_subgoals: jax.Array    # [S] bool: subgoals that get options
+    n_tasks: jax.Array          # int32
+    follow_plan: jax.Array      # bool: success needs one of the task's plans followed
+    off_plan_reward: jax.Array  # float32: the task reward for ending the episode off the task's plans
+    option_slots: jax.Array     # int32: slots in use per subgoal (1: the global option only, as DDPG)
+
+
 def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
     """The map's subgoal vocabulary in the form the tree loader checks plans against."""
     return MapSubgoals.from_spec(env.spec)
@@ -157,7 +187,8 @@ class LDSC:
     tree edges, and options, being per subgoal, are shared by every task.
     """
 
-    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc"):
+    def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc",
+                 padding: GridPadding | None = None):
         self.config, self.env, self.tree = config, env, tree
         self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
         self.S = env.n_subgoals
@@ -166,28 +197,46 @@ class LDSC:
             raise ValueError(f"method {method!r} has its own agent, not LDSC")
         if self.method.uses_tree and tree is None:
             raise ValueError(f"method {method!r} needs a subgoal tree")
-        self.O = 1 + config.max_options if self.method.learned_options else 1
+        if padding is not None and padding.env != env.padding:
+            raise ValueError(f"the agent's padding {padding.env} differs from its env's {env.padding}")
+        slots = 1 + config.max_options if self.method.learned_options else 1
+        self.O = slots if padding is None else 1 + config.max_options
         if self.method.uses_tree:
-            plans, self.tree_subgoals = tree.plan_arrays()
-            self.tracked = jnp.ones(self.S, bool)
+            plans, tree_subgoals = tree.plan_arrays()
+            tracked = np.ones(len(tree_subgoals), bool)
         else:  # one subgoal, the final goal: a single one-step plan
-            final = np.eye(self.S, dtype=bool)[env.final_index]
-            plans = np.full((1, 1, self.S), -1, np.int32)
+            tree_subgoals = np.eye(len(env.spec.objects), dtype=bool)[env.final_index]
+            plans = np.full((1, 1, len(tree_subgoals)), -1, np.int32)
             plans[0, 0, 0] = env.final_index
-            self.tree_subgoals = final
-            self.tracked = jnp.asarray(final)
-        self.T = plans.shape[0]
-        self.plans = jnp.asarray(plans)                                   # [T, P, L]
-        self.plan_len = jnp.asarray((plans >= 0).sum(-1), jnp.int32)     # [T, P]
-        self.plan_members = jnp.asarray((np.arange(self.S) == plans[..., None]).any(-2))   # [T, P, S]
-        self.follow_plan = self.method.uses_tree and (self.T > 1 if config.follow_plan is None else config.follow_plan)
+            tracked = tree_subgoals
+        n_tasks = plans.shape[0]
+        follow_plan = self.method.uses_tree and (n_tasks > 1 if config.follow_plan is None else config.follow_plan)
+        T, P = (n_tasks, plans.shape[1]) if padding is None else (padding.tasks, padding.plans)
+        if n_tasks > T or plans.shape[1] > P:
+            raise ValueError(f"the tree's {n_tasks} task(s) of up to {plans.shape[1]} plans exceed {padding}")
+        S = self.S
+        pad = lambda x, shape, value: np.pad(x, [(0, n - m) for n, m in zip(shape, x.shape)], constant_values=value)
+        plans = pad(plans, (T, P, S), -1)
+        self.T = T
         self.task_input = self.T if self.T > 1 else 0   # the subgoal DQN's task one-hot (none for one task)
         # Ending the episode off the task's plans is worth as much as never ending it.
-        self.off_plan_reward = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
-        self.requires = jnp.asarray(env.requires)
+        off_plan = -1.0 / (1.0 - config.gamma) if config.gamma < 1 else -float(env.time_limit)
+        self.problem = Problem(
+            env=env.params, plans=jnp.asarray(plans), plan_len=jnp.asarray((plans >= 0).sum(-1), jnp.int32),
+            plan_members=jnp.asarray((np.arange(S) == plans[..., None]).any(-2)),
+            tracked=jnp.asarray(pad(tracked, (S,), False)), tree_subgoals=jnp.asarray(pad(tree_subgoals, (S,), False)),
+            n_tasks=jnp.int32(n_tasks), follow_plan=jnp.bool_(follow_plan), off_plan_reward=jnp.float32(off_plan),
+            option_slots=jnp.int32(slots))
         self.obs_size = env.observation_size
         self.exec_len = max(config.option_timeout, config.global_option_steps)   # longest option execution
         self.memory = config.option_memory or config.replay_capacity
+
+    def bind(self, problem: Problem) -> "LDSC":
+        """This agent solving `problem` (arrays, possibly traced under vmap) instead of its own:
+        the agent of another element of the same padded grid."""
+        agent = copy.copy(self)
+        agent.problem, agent.env = problem, self.env.bind(problem.env)
+        return agent
 
     # ----------------------------------------------------------------- init
     def init(self, key: jax.Array) -> LDSCState:
@@ -213,7 +262,8 @@ class LDSC:
             replay=replay.init(c.replay_capacity, EnvTransition(obs0, jnp.zeros(2), obs0)),
             option_replay=replay.init(c.smdp_capacity, option_item),
             subgoal_replay=replay.init(c.smdp_capacity, subgoal_item),
-            options=opt.init_table(S, O, c.example_capacity, c.start_memory, self.tree_subgoals, c.gestation, D),
+            options=opt.init_table(S, O, c.example_capacity, c.start_memory,
+                                   self.problem.tree_subgoals & (self.problem.option_slots > 1), c.gestation, D),
             key=key, env_steps=i0, episodes=i0, task_success_ema=jnp.zeros(self.T), task_stage=stage)
 
     def _fresh_control(self, obs: jax.Array, task: jax.Array) -> Control:
@@ -224,7 +274,7 @@ class LDSC:
                        exec_reward=jnp.zeros(L), exec_in_init=jnp.zeros(L, bool),
                        window_xy=jnp.zeros((W, 2)), window_n=i0,
                        ep_return=f0, ep_option_execs=i0, task=jnp.asarray(task, jnp.int32),
-                       plan_pos=jnp.where(self.plan_len[task] > 0, 0, -1).astype(jnp.int32))
+                       plan_pos=jnp.where(self.problem.plan_len[task] > 0, 0, -1).astype(jnp.int32))
 
     def draw_task(self, key: jax.Array, episode: jax.Array, stage: jax.Array) -> jax.Array:
         """The task of episode number `episode` under the configured schedule."""
@@ -232,14 +282,14 @@ class LDSC:
             return jnp.int32(0)
         schedule = self.config.task_schedule
         if schedule == "round_robin":
-            return (episode % self.T).astype(jnp.int32)
-        high = stage + 1 if schedule == "curriculum" else self.T
+            return (episode % self.problem.n_tasks).astype(jnp.int32)
+        high = stage + 1 if schedule == "curriculum" else self.problem.n_tasks
         return jax.random.randint(key, (), 0, high, dtype=jnp.int32)
 
     def curriculum_stage(self, success_ema: jax.Array, stage: jax.Array) -> jax.Array:
         """The next stage: one task further once the newest task's success average reaches the threshold."""
         mastered = success_ema[stage] >= self.config.curriculum_threshold
-        return jnp.minimum(stage + mastered, self.T - 1).astype(jnp.int32)
+        return jnp.minimum(stage + mastered, self.problem.n_tasks - 1).astype(jnp.int32)
 
     def begin_episode(self, state: LDSCState, key: jax.Array, task: jax.Array | None = None) -> LDSCState:
         """The state with a fresh episode (env reset, no active subgoal or option) of `task`
@@ -253,15 +303,15 @@ class LDSC:
     def next_steps(self, plan_pos: jax.Array, task: jax.Array) -> jax.Array:
         """[P] the next subgoal of each plan still followed (-1 if broken or complete)."""
         pos = jnp.clip(plan_pos, 0, self.S - 1)
-        step = jnp.take_along_axis(self.plans[task], pos[:, None], axis=1)[:, 0]
-        return jnp.where((plan_pos >= 0) & (plan_pos < self.plan_len[task]), step, -1)
+        step = jnp.take_along_axis(self.problem.plans[task], pos[:, None], axis=1)[:, 0]
+        return jnp.where((plan_pos >= 0) & (plan_pos < self.problem.plan_len[task]), step, -1)
 
     def subgoal_mask(self, plan_pos: jax.Array, achieved: jax.Array, task: jax.Array) -> jax.Array:
         """The next steps of the task's plans still followed; once every plan is broken, the
         map's reachable subgoals (the paper's tree has no node there)."""
         steps = self.next_steps(plan_pos, task)
         mask = jnp.any(steps[:, None] == jnp.arange(self.S), axis=0) & ~achieved
-        ready = ~jnp.any(self.requires & ~achieved[None, :], axis=-1) & ~achieved
+        ready = ~jnp.any(self.problem.env.requires & ~achieved[None, :], axis=-1) & ~achieved
         return jnp.where(jnp.any(plan_pos >= 0), mask, ready)
 
     def advance_plans(self, plan_pos: jax.Array, newly: jax.Array, task: jax.Array) -> jax.Array:
@@ -270,7 +320,7 @@ class LDSC:
         outside a plan leave it as it is (optional detours are allowed)."""
         steps = self.next_steps(plan_pos, task)
         hit_next = (steps >= 0) & newly[jnp.maximum(steps, 0)]
-        others = newly[None, :] & self.plan_members[task] & (jnp.arange(self.S) != steps[:, None])
+        others = newly[None, :] & self.problem.plan_members[task] & (jnp.arange(self.S) != steps[:, None])
         broken = (plan_pos >= 0) & jnp.any(others, axis=1)
         return jnp.where(broken, -1, plan_pos + hit_next).astype(jnp.int32)
 
@@ -353,7 +403,7 @@ class LDSC:
         obs, flags, g, o, task = state.env.obs, state.env.achieved, ctl.subgoal, ctl.option, ctl.task
         next_xy, next_flags = env.xy(env_next.obs), env_next.achieved
         g_done = next_flags[g]
-        progressed = jnp.any((next_flags != flags) & self.tracked)
+        progressed = jnp.any((next_flags != flags) & self.problem.tracked)
         next_init = opt.in_initiation(state.options, next_xy)
         next_term = opt.termination(next_init, next_flags)
         reached = next_term[g, o]
@@ -363,11 +413,10 @@ class LDSC:
         sg_end = progressed | env_next.done
 
         plan_pos = self.advance_plans(ctl.plan_pos, next_flags & ~flags, task)
-        completed = jnp.any((plan_pos >= 0) & (plan_pos == self.plan_len[task]))
-        success = env_next.terminated & completed if self.follow_plan else env_next.terminated
-        task_reward = env_next.reward
-        if self.follow_plan:
-            task_reward = jnp.where(env_next.terminated & ~completed, self.off_plan_reward, task_reward)
+        completed = jnp.any((plan_pos >= 0) & (plan_pos == self.problem.plan_len[task]))
+        off_plan = self.problem.follow_plan & ~completed
+        success = env_next.terminated & ~off_plan
+        task_reward = jnp.where(env_next.terminated & off_plan, self.problem.off_plan_reward, env_next.reward)
 
         # The execution so far: one row per step, for the intra-option transitions at its end.
         gamma, opt_steps, sg_steps = c.gamma, ctl.opt_steps, ctl.sg_steps + 1
@@ -489,7 +538,7 @@ class LDSC:
         if c.option_updates == "all":   # every trained option whose initiation set holds s, and the running one
             gs, os_ = np.divmod(np.arange(S * O), O)
             running = (gs == g) & (os_ == o)
-            w = (self.options_trained_in_tree(init) | running) & jnp.asarray(self.tree_subgoals)[gs]
+            w = (self.options_trained_in_tree(init) | running) & self.problem.tree_subgoals[gs]
             return jnp.asarray(gs), jnp.asarray(os_), w.astype(jnp.float32)
         # DSC-ICLR: the running option, and its subgoal's global option while another one runs.
         return (jnp.stack([g, g]), jnp.stack([o, jnp.int32(0)]),
@@ -524,7 +573,7 @@ class LDSC:
             return jnp.bool_(True)
         hits = self.config.global_actor_wait_hits
         ready = table.starts_n[g] > 0 if hits == 0 else table.hits[g, 1] >= hits
-        return (o > 0) | ready | table.trained[g, 1]
+        return (o > 0) | ready | table.trained[g, 1] | (self.problem.option_slots == 1)
 
     def _relabelled_batch(self, data: opt.OptionData, table: opt.OptionTable, buf, g, o, key):
         """(Transition [B], weight [B]): a batch of learner (g, o)'s data with its own reward,
@@ -623,7 +672,7 @@ class LDSC:
         finished = newly[jnp.arange(S), frontier_slot] & (table.frontier >= 1)
         cover = opt.coverage(table, clf)[jnp.arange(S), frontier_slot]
         nxt = frontier_slot + 1
-        stop = (cover >= c.chain_coverage) | (nxt >= O)
+        stop = (cover >= c.chain_coverage) | (nxt >= self.problem.option_slots)
         frontier = jnp.where(finished, jnp.where(stop, -1, nxt), table.frontier).astype(jnp.int32)
         created = table.created | (jax.nn.one_hot(nxt, O, dtype=bool) & (finished & ~stop)[:, None])
 

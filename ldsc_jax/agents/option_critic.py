@@ -28,6 +28,8 @@ greedy options, and termination when beta > 0.5.
 
 from __future__ import annotations
 
+import copy
+
 import dataclasses
 from typing import Sequence
 
@@ -198,10 +200,17 @@ class OptionCritic:
     def __init__(self, config: OptionCriticConfig, env: PointMazeEnv):
         self.config, self.env = config, env
         self.T = 1   # one task: Option-Critic has no subgoal tree
+        self.problem = env.params   # what differs between the elements of a padded grid: the map
         self.O, self.A, self.obs_size = config.n_options, env.action_size, env.observation_size
         self.net = OptionNetwork(self.O, self.A, tuple(config.hidden), config.log_std_min, config.log_std_max)
         self.critic = IntraOptionCritic(self.O, tuple(config.critic_hidden))
         self.tx = optax.adam(config.lr)
+
+    def bind(self, problem) -> "OptionCritic":
+        """This agent on another map of the same padding (its `MazeParams`, see `LDSC.bind`)."""
+        agent = copy.copy(self)
+        agent.problem, agent.env = problem, self.env.bind(problem)
+        return agent
 
     # ----------------------------------------------------------------- init
     def init_learner(self, key: jax.Array) -> OCLearner:

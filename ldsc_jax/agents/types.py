@@ -34,6 +34,10 @@ class Agent(Protocol):
     their state carries the option table that `ldsc_jax.transfer` moves between runs."""
 
     T: int   # tasks (instructions) the agent trains on; 1 without a multi-task tree
+    problem: Any   # what it solves, as arrays: the map (and plans); differs between the elements of a grid
+
+    def bind(self, problem: Any) -> "Agent":
+        """The same agent solving `problem` (another element of its padded grid; traced under vmap)."""
 
     def init(self, key: jax.Array) -> Any:
         """A seed's initial state, its first episode begun."""
