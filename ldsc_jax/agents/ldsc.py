@@ -659,8 +659,12 @@ class LDSC:
         DQN (value `option_init_q`, or the best value of the options that triggered it), and
         the next slot of the chain starts gestating, unless the new initiation set already holds
         `chain_coverage` of the positions from which the subgoal was chosen, or the subgoal's
-        option budget is spent.
+        option budget is spent. A state with nothing pending comes back unchanged (under vmap
+        one seed's fits leave every other seed as it was).
         """
+        return select(self.pending_structural(state), self._structural_update(state), state)
+
+    def _structural_update(self, state: LDSCState) -> LDSCState:
         c, S, O = self.config, self.S, self.O
         table = state.options
         fitted = opt.fit_all(table, c.classifier)

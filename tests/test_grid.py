@@ -1,0 +1,100 @@
+"""The grid program: maps and methods as data, one compiled batch of (map, method, seed) elements."""
+
+import jax
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.point_robot import PARKED
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.train import GridTrainer
+from tests.test_envs import waypoint_run
+
+TINY = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16", "gestation=1",
+        "option_init_updates=20")
+CELLS = (("key_room", "ldsc"), ("far_key", "dsc"), ("key_room", "ddpg"))
+CHUNK, CHUNKS, SEEDS = 50, 4, 2
+
+
+def cell(map_name: str, method: str) -> ExperimentConfig:
+    return apply_overrides(ExperimentConfig(method=method, map=map_name, time_limit=60), TINY)
+
+
+def leaves(tree, rows):
+    return [(jax.tree_util.keystr(path), np.asarray(x)[rows]) for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+@pytest.fixture(scope="module")
+def grids():
+    """The whole grid, and a grid of the same shape holding only key_room/ldsc (every cell that
+    cell), each trained CHUNKS chunks (options get created: gestation 1)."""
+    out = {}
+    full = GridTrainer([cell(*c) for c in CELLS], SEEDS, chunk_steps=CHUNK)
+    alone = GridTrainer([cell(*CELLS[0])] * len(CELLS), SEEDS, chunk_steps=CHUNK, padding=full.padding)
+    for name, trainer in (("full", full), ("alone", alone)):
+        state, logs = trainer.init(jax.random.PRNGKey(0)), []
+        for _ in range(CHUNKS):
+            state, log = trainer.train_chunk(state)
+            logs += log.rows()
+        out[name] = (trainer, state, logs, trainer.evaluate_many(state, jax.random.PRNGKey(5), 2))
+    return out
+
+
+def test_padded_map_steps_like_its_own():
+    """far_key padded (parked walls, never-achievable subgoals, repeated starts) and bound to its
+    own params moves, achieves and ends as the plain map on the scripted key-then-door route;
+    padding subgoals stay unset."""
+    plain = envs_mjx.make("far_key")
+    padding = envs_mjx.Padding(walls=len(plain.spec.walls) + 5, subgoals=plain.n_subgoals + 2, starts=3)
+    padded = envs_mjx.make("far_key", padding=padding)
+    assert padded.n_subgoals == plain.n_subgoals + 2 and padded.observation_size == plain.observation_size + 2
+    bound = padded.bind(jax.tree.map(jax.numpy.asarray, padded.params))
+    key, door = plain.subgoal_positions
+    a, b = (waypoint_run(env, [door, key, door]) for env in (plain, bound))
+    n = plain.n_subgoals
+    np.testing.assert_allclose(b["xy"], a["xy"], atol=1e-4)
+    np.testing.assert_array_equal(b["achieved"][:, :n], a["achieved"])
+    np.testing.assert_array_equal(b["done"], a["done"])
+    assert a["terminated"].any() and not b["achieved"][:, n:].any()
+    # A padding subgoal is not achievable even standing on it.
+    at = padded.update_achieved(jax.numpy.asarray([PARKED, PARKED]), jax.numpy.zeros(padded.n_subgoals, bool))
+    assert not np.asarray(at).any()
+
+
+def test_grid_element_does_not_depend_on_the_rest_of_the_batch(grids):
+    """key_room/ldsc's seeds give bitwise the same states, episodes and evaluations (options
+    created, filled and trained included) whether the batch holds the whole grid (far_key dsc and
+    key_room ddpg beside them) or only that cell."""
+    full_trainer, full, full_logs, full_eval = grids["full"]
+    _, alone, alone_logs, alone_eval = grids["alone"]
+    rows = np.flatnonzero(full_trainer.element_cell == 0)
+    assert rows.tolist() == [0, 1] and full_trainer.seed_numbers.tolist() == [0, 1, 0, 1, 0, 1]
+    for (path, a), (_, b) in zip(leaves(full, rows), leaves(alone, rows)):
+        np.testing.assert_array_equal(a, b, err_msg=path)
+    assert int(np.asarray(full.options.trained)[rows].sum()) > 2 * full_trainer.agent.S   # options were created
+    pick = lambda logs: [r for r in logs if r["seed"] in rows]
+    assert pick(full_logs) == pick(alone_logs) and pick(full_logs)
+    for key in full_eval:
+        np.testing.assert_array_equal(full_eval[key][rows], alone_eval[key][rows], err_msg=key)
+
+
+def test_methods_are_data_in_one_program(grids):
+    """In one batch: DDPG keeps only its global options; DSC chains only toward the final goal;
+    LDSC gestates an option for every subgoal of its tree."""
+    trainer, state, _, _ = grids["full"]
+    created = np.asarray(state.options.created)           # [elements, S, O]
+    frontier0 = trainer.cell_agents[2].problem.option_slots
+    final = trainer.cell_agents[0].env.final_index
+    ldsc, dsc, ddpg = (np.flatnonzero(trainer.element_cell == c) for c in range(3))
+    assert int(frontier0) == 1 and not created[ddpg][:, :, 1:].any()
+    assert created[dsc][:, final, 1].all() and not np.delete(created[dsc][:, :, 1:], final, axis=1).any()
+    assert created[ldsc][:, :, 1].all()
+    assert trainer.agent.O == 1 + trainer.config.agent.max_options
+
+
+def test_grid_refuses_cells_it_cannot_batch():
+    with pytest.raises(ValueError, match="own agent"):
+        GridTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
+    other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
+    with pytest.raises(ValueError, match="different agent settings"):
+        GridTrainer([cell("key_room", "ldsc"), other], 1)
