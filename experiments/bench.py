@@ -3,10 +3,14 @@
     python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
+    python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
 DDPG steps, done between chunks).
+
+`grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
+own program with the same seeds, side by side: ms per env step, compile time, HLO ops.
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -128,7 +132,7 @@ def _new_option_on_seed_0(trainer, state):
                       examples_pos=table.examples_pos.at[0, 0, 1].set(True),
                       examples_valid=table.examples_valid.at[0, 0, 1].set(True),
                       needs_fit=table.needs_fit.at[0, 0, 1].set(True))
-    state = trainer._structural(state.replace(options=t))
+    state = trainer._structural(state.replace(options=t), trainer.problems)
     return state.replace(options=state.options.replace(needs_fill=state.options.needs_fill.at[0, 0, 1].set(True)))
 
 
@@ -151,11 +155,11 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         if hlo_dir:
             os.makedirs(hlo_dir, exist_ok=True)
             with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
-                f.write(trainer._chunk.lower(state).compile().as_text())
+                f.write(trainer._chunk.lower(state, trainer.problems).compile().as_text())
         # The compiled chunk alone: train_chunk also does the structural work some seed asked for
         # (classifier fits, new options), timed separately below.
         t0 = time.perf_counter()
-        state, _ = trainer._chunk(state)
+        state, _ = trainer._chunk(state, trainer.problems)
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0
         state = trainer.structural(state)
@@ -167,7 +171,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         if trainer._fill is not None and trainer.agent.O > 1:
             # The structural work of one new option (its data and first DDPG steps), one seed's.
             pending = _new_option_on_seed_0(trainer, state)
-            _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s)), pending, repeats=2)
+            _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s), trainer.problems), pending, repeats=2)
             new_option_ms = fill_s * 1e3
         env_fn, _, _ = env_programs(trainer.env, seeds, steps)
         _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
@@ -185,6 +189,50 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
               + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else ""), flush=True)
         del state
+    return rows
+
+
+def _chunk_timing(trainer, repeats: int = 2) -> dict:
+    """Compile seconds, the compiled chunk's HLO instruction count, and its best ms per env step."""
+    state = trainer.init(jax.random.PRNGKey(0))
+    t0 = time.perf_counter()
+    compiled = trainer._chunk.lower(state, trainer.problems).compile()
+    compile_s = time.perf_counter() - t0
+    ops = sum(1 for line in compiled.as_text().splitlines() if " = " in line)
+    state, _ = compiled(state, trainer.problems)          # warm up (and leave the all-zero first chunk)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, _ = compiled(state, trainer.problems)
+        jax.block_until_ready(state.env_steps)
+        best = min(best, time.perf_counter() - t0)
+    return dict(compile_s=compile_s, hlo_ops=ops, ms_per_step=best / trainer.chunk_steps * 1e3)
+
+
+def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
+               overrides: Sequence[str] = ()) -> list[dict]:
+    """The grid of (map, method) cells as one program against each cell's own program, side by side."""
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+    from ldsc_jax.train import GridTrainer, make_train
+
+    cells = [apply_overrides(ExperimentConfig(method=m, map=mp), overrides) for mp in maps for m in methods]
+    grid = GridTrainer(cells, seeds, chunk_steps=steps)
+    rows = [dict(program="grid", cells=len(cells), elements=grid.n_seeds, **_chunk_timing(grid))]
+    for c in cells:
+        rows.append(dict(program=f"{c.map}/{c.method}", cells=1, elements=seeds,
+                         **_chunk_timing(make_train(c, seeds, chunk_steps=steps))))
+    alone = rows[1:]
+    total = dict(program="cells one after another", cells=len(cells), elements=grid.n_seeds,
+                 compile_s=sum(r["compile_s"] for r in alone), hlo_ops=sum(r["hlo_ops"] for r in alone),
+                 ms_per_step=sum(r["ms_per_step"] for r in alone))
+    rows.append(total)
+    for r in rows:
+        r.update(steps=steps, device=_device_name(), seed_steps_per_s=r["elements"] / r["ms_per_step"] * 1e3)
+        print(f"{r['program']:>26}: {r['elements']:>4} elements | {r['ms_per_step']:8.2f} ms/step | "
+              f"{r['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {r['compile_s']:6.1f} s | "
+              f"{r['hlo_ops']:>7,} HLO ops", flush=True)
+    print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
+          f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x (padding {grid.padding})", flush=True)
     return rows
 
 
@@ -212,9 +260,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
     from experiments.cli import add_device_args
     add_device_args(p_train)
+    p_grid = sub.add_parser("grid", help="the grid of (map, method) cells as one program against each cell alone")
+    p_grid.add_argument("--maps", default="far_key,key_room", help="comma-separated maps (default far_key,key_room)")
+    p_grid.add_argument("--methods", default="ldsc,dsc,ddpg", help="comma-separated ldsc, dsc, ddpg (default all three)")
+    p_grid.add_argument("--seeds", type=int, default=4, help="seeds per cell (default 4)")
+    p_grid.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
+    p_grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     if args.what == "train":
         return _main_train(args)
+    if args.what == "grid":
+        return _main_grid(args)
 
     try:
         batches = [int(b) for b in args.batch.split(",") if b]
@@ -271,6 +328,32 @@ def _main_train(args) -> int:
                 r["time_vs_base"] = r["ms_per_step"] / base["ms_per_step"]
                 print(f"  seeds {seeds:>4} {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step "
                       f"({r['time_vs_base']:.2f}x base) {';'.join(r['overrides'])}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+def _main_grid(args) -> int:
+    from experiments.cli import announce_backend
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+    from ldsc_jax.agents.methods import get_method
+    from ldsc_jax.runs import BadInput, validate_config
+    maps, methods = [m for m in args.maps.split(",") if m], [m for m in args.methods.split(",") if m]
+    try:
+        if not maps or not methods or args.seeds < 1 or args.steps < 1:
+            raise ValueError("--maps and --methods need entries; --seeds and --steps positive integers")
+        for method in methods:
+            if not get_method(method).skill_chaining:
+                raise ValueError(f"--methods: {method} has its own agent and program; a grid takes ldsc, dsc, ddpg")
+            for map_name in maps:
+                validate_config(apply_overrides(ExperimentConfig(method=method, map=map_name), args.set))
+    except (BadInput, ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    announce_backend()
+    print(f"host {_host()}")
+    rows = bench_grid(maps, methods, args.seeds, args.steps, args.set)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -342,7 +342,7 @@ def test_the_trainer_fills_one_seeds_new_option_and_leaves_the_other_seeds_alone
     trainer = make_train(dataclasses.replace(small_config(), agent=agent.config), 3, chunk_steps=10, devices=1)
     pending = jax.jit(agent.structural_update)(trained_goal_option(agent, state))   # (0, 1) waits for its data
     batch = jax.tree.map(lambda a, b: jnp.stack([a, b, a]), state, pending)        # only seed 1 has work
-    filled = trainer._fill(jax.tree.map(jnp.copy, batch))
+    filled = trainer._fill(jax.tree.map(jnp.copy, batch), trainer.problems)
     assert not bool(trainer.agent.pending_fill(filled))
     for seed in (0, 2):
         chex.assert_trees_all_equal(jax.tree.map(lambda x: x[seed], filled), state)

@@ -41,9 +41,9 @@ def two_task_run(tmp_path_factory):
     logs, steps = [], []
     for _ in range(CHUNKS):
         start_steps, start_eps = np.asarray(state.env_steps), np.asarray(state.episodes)
-        state, info = trainer._chunk(state)
+        state, info = trainer._chunk(state, trainer.problems)
         if bool(jnp.any(trainer.agent.pending_structural(state))):
-            state = trainer._structural(state)
+            state = trainer._structural(state, trainer.problems)
         logs.append(trainer._episodes(info, start_steps, start_eps))
         steps.append(jax.device_get((info.task, info.subgoal, info.option)))
     task, subgoal, option = (np.concatenate(x) for x in zip(*steps))     # [steps, seeds]
