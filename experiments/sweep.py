@@ -62,6 +62,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=None,
                    help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
                         "methods side by side) or Weights & Biases; repeatable; kept on --resume")
+    p.add_argument("--no-grid", dest="grid", action="store_false", default=None,
+                   help="train every run as its own program (and process, see --jobs) instead of the ldsc, dsc "
+                        "and ddpg runs of equal settings as one compiled program (OUT/grid)")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

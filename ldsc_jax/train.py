@@ -65,10 +65,12 @@ class Trainer:
     `devices`: how many devices share the seeds (None: every device; fewer when that count
     does not divide n_seeds, see `sharding.devices_for`)."""
 
-    def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None):
-        env = envs_mjx.make(config.map, time_limit=config.time_limit)
+    def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
+                 padding: GridPadding | None = None):
+        env = envs_mjx.make(config.map, time_limit=config.time_limit, padding=padding and padding.env)
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
-        agent = build_agent(config, env, tree)
+        agent = build_agent(config, env, tree, padding)
+        self.padding = padding
         self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices)
 
     def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
@@ -309,6 +311,15 @@ def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None
     return OptionCritic(config.option_critic, env)
 
 
-def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None) -> Trainer:
-    """Build the trainer of a configuration (compiles lazily on first use)."""
-    return Trainer(config, n_seeds, chunk_steps, devices)
+def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
+               padding: GridPadding | dict | None = None) -> Trainer:
+    """Build the trainer of a configuration (compiles lazily on first use); `padding`: the counts
+    of the grid it was a cell of (`GridTrainer`), whose state it then reads and writes."""
+    return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding))
+
+
+def padding_from(padding: GridPadding | dict | None) -> GridPadding | None:
+    """A `GridPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
+    if padding is None or isinstance(padding, GridPadding):
+        return padding
+    return GridPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])

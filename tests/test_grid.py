@@ -1,5 +1,8 @@
 """The grid program: maps and methods as data, one compiled batch of (map, method, seed) elements."""
 
+import dataclasses
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -98,3 +101,60 @@ def test_grid_refuses_cells_it_cannot_batch():
     other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
     with pytest.raises(ValueError, match="different agent settings"):
         GridTrainer([cell("key_room", "ldsc"), other], 1)
+
+
+def grid_cells(out):
+    from ldsc_jax.runs.grid import Cell
+    return [Cell(cell(*c), out / c[0] / c[1], f"{c[0]}/{c[1]}") for c in CELLS[:2]]
+
+
+GRID_SPEC = dict(seeds=2, episodes=3, chunk_steps=50, eval_every=2, eval_episodes=1, checkpoint_every=2)
+
+
+def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
+    """The grid trains into one folder and writes each cell's run folder; interrupted after two
+    chunks and resumed, every cell's logs, summary and checkpointed state are the same; a cell
+    folder reads back as a run (its padding in its settings) and a lost one is rewritten."""
+    from ldsc_jax import runs
+    from ldsc_jax.runs.grid import run_grid
+    spec = runs.RunSpec(**GRID_SPEC, loggers=("tensorboard",))
+    straight = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", progress=False)
+    assert run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
+                    stop_after_chunks=2) is None
+    assert not (tmp_path / "b" / "key_room" / "ldsc" / "summary.json").exists()
+    resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
+    strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
+    assert [strip(s) for s in resumed] == [strip(s) for s in straight]
+    assert [s["method"] for s in straight] == ["ldsc", "dsc"] and straight[0]["seeds"] == 2
+    for map_name, method in CELLS[:2]:
+        a, b = tmp_path / "a" / map_name / method, tmp_path / "b" / map_name / method
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            assert (a / name).read_text() == (b / name).read_text() and (a / name).read_text()
+        assert {r["seed"] for r in map(json.loads, (a / "episodes.jsonl").read_text().splitlines())} == {0, 1}
+        assert any((a / "tensorboard").iterdir())                       # each cell logs in its own folder
+        trainer_a, state_a, _ = runs.load(a)
+        _, state_b, _ = runs.load(b)
+        assert trainer_a.n_seeds == 2 and trainer_a.padding is not None and trainer_a.config.method == method
+        for (path, x), (_, y) in zip(leaves(state_a, slice(None)), leaves(state_b, slice(None))):
+            np.testing.assert_array_equal(x, y, err_msg=path)
+    # A cell folder lost after the grid finished is written again, the same, without training.
+    lost = tmp_path / "a" / "far_key" / "dsc"
+    before = (lost / "episodes.jsonl").read_text()
+    (lost / "summary.json").unlink(), (lost / "episodes.jsonl").unlink()
+    again = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
+    assert strip(again[1]) == strip(straight[1]) and (lost / "episodes.jsonl").read_text() == before
+
+
+def test_sweeps_group_the_ldsc_family_into_grid_programs():
+    from ldsc_jax.runs import sweep as sweep_lib
+    quick = sweep_lib.PRESETS["quick"]
+    assert quick.grid and sweep_lib.grid_groups(quick) == [[0, 1]]
+    assert sweep_lib.grid_groups(dataclasses.replace(quick, grid=False)) == []
+    paper = sweep_lib.PRESETS["paper"]
+    cells = sweep_lib.grid(paper)
+    groups = sweep_lib.grid_groups(paper)
+    # Tunnel's 700 episodes stretch its schedules differently: its own program; Option-Critic none.
+    assert [sorted({cells[i][0] for i in g}) for g in groups] == [["e_maze", "four_rooms", "point_maze"], ["tunnel"]]
+    assert all(cells[i][1] != "option_critic" for g in groups for i in g) and sum(map(len, groups)) == 12
+    saved = {k: v for k, v in dataclasses.asdict(quick).items() if k != "grid"}    # a sweep.json of an older version
+    assert sweep_lib.sweep_from_dict(saved).grid is False

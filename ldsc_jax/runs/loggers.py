@@ -185,6 +185,15 @@ class RunLoggers:
         if self.queue is not None and scalars:
             self.queue.put(scalars)
 
+    def write_chunk(self, rows: Sequence[dict], eval_row: dict | None, chunk_end_step: int) -> None:
+        """A chunk's episode rows and evaluation row (see `chunk_scalars`)."""
+        if self.queue is not None:
+            self.write(chunk_scalars(rows, eval_row, chunk_end_step))
+
+    def write_final(self, final_eval: dict, step: int) -> None:
+        if self.queue is not None:
+            self.write(final_scalars(final_eval, step))
+
     def close(self) -> None:
         if self.thread is not None:
             self.queue.put(None)

@@ -25,20 +25,39 @@ import jax
 import numpy as np
 
 from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
-from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import (RUN_FORMAT, Checkpoints, DamagedCheckpointError, FormatError, check_format,
                                  run_meta, short_reason)
 from ldsc_jax.runs import logs
 from ldsc_jax.runs.evaluation import evaluate
 from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
-from ldsc_jax.runs.loggers import RunLoggers, check_loggers, chunk_scalars, final_scalars, forget
+from ldsc_jax.runs.loggers import RunLoggers, check_loggers, forget
 from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.sharding import is_primary_process, to_host
 from ldsc_jax.train import make_train
 
 LOG_FILES = ("episodes.jsonl", "evals.jsonl", "summary.json", "transfer.json")
+
+
+@dataclasses.dataclass
+class Job:
+    """What the loop trains and how it describes it: a run's trainer, the settings config.json
+    keeps, a checkpoint's meta at (chunk, wall seconds), and the summary's map and method."""
+
+    trainer: Any
+    settings: dict
+    meta: Callable[[int, float], dict]
+    map: str
+    method: str
+    loggers: Callable[..., Any] = RunLoggers   # (names, out, settings, name) -> the run's loggers
+    final_state: Any = None      # the state at the end of training (set by the loop)
+
+    @classmethod
+    def of_run(cls, trainer, config: ExperimentConfig, spec: RunSpec) -> "Job":
+        return cls(trainer, {"config": config_to_dict(config), "run": dataclasses.asdict(spec)},
+                   lambda chunk, wall: run_meta(config, dataclasses.asdict(spec), chunk, wall),
+                   trainer.env.name, config.method)
 
 
 class Interrupted(Exception):
@@ -87,38 +106,40 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     config = with_schedule_budget(config, spec)
     if is_primary_process():
         check_loggers(spec.loggers)
-    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices)
+    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices, padding=spec.padding)
     resuming = resume and has_checkpoint(out / "checkpoints")
     # Before the lock or any write: a checkpoint whose options do not fit leaves nothing behind.
     old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
     lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock, interrupt_signals() as signals:
-        return _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
-                    signals, on_start)
+        return run_job(Job.of_run(trainer, config, spec), spec, out, resume, resuming, old_trainer, progress,
+                       stop_after_chunks, desc, signals, on_start)
 
 
-def _run(trainer, config, spec, out, resume, resuming, old_trainer, progress, stop_after_chunks, desc,
-         signals, on_start) -> dict[str, Any]:
+def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, old_trainer, progress: bool,
+            stop_after_chunks: int | None, desc: str | None, signals, on_start) -> dict[str, Any]:
+    """Train `job` into `out` (holding its lock, under `interrupt_signals`): the loop of `run`."""
     if resume and not resuming and is_primary_process():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
             (out / name).unlink(missing_ok=True)
         forget(out)
-    settings = {"config": config_to_dict(config), "run": dataclasses.asdict(spec)}
+    settings = job.settings
     if not resuming and is_primary_process():   # the settings first, atomically: a folder with them can always resume
         _write(out / "config.json", json.dumps({"format": RUN_FORMAT, **settings}, indent=2))
     ckpt = Checkpoints(out / "checkpoints")
-    loggers = RunLoggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
+    loggers = job.loggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
     try:
-        return _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks,
+        return _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks,
                       desc, signals, on_start)
     finally:
         loggers.close()
         ckpt.close()
 
 
-def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks, desc,
+def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks, desc,
            signals, on_start) -> dict[str, Any]:
+    trainer = job.trainer
     chunk, wall, earlier_compile_s = 0, 0.0, 0.0
     if resuming:
         try:
@@ -147,7 +168,7 @@ def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, pro
     loggers.open(chunk * spec.chunk_steps if resuming else None)
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
-    save = lambda: _save(ckpt, chunk, state, run_meta(config, dataclasses.asdict(spec), chunk, wall) |
+    save = lambda: _save(ckpt, chunk, state, job.meta(chunk, wall) |
                          {"compile_s": compile_s(), "frozen_seeds": frozen.as_json()}, signals)
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
@@ -176,7 +197,7 @@ def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, pro
             eval_row = dict(chunk=chunk, env_steps=steps + spec.chunk_steps, episodes=to_host(state.episodes).tolist(),
                             **ev)
             _append(out / "evals.jsonl", [eval_row], ckpt)
-        loggers.write(chunk_scalars(rows, eval_row, steps + spec.chunk_steps))
+        loggers.write_chunk(rows, eval_row, steps + spec.chunk_steps)
         if chunk % spec.checkpoint_every == 0:
             save()
         episodes, steps = _progress_of(state, frozen)
@@ -187,11 +208,11 @@ def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, pro
         if bar is None and (chunk % 10 == 0 or chunk == 1):
             print(f"{desc + ': ' if desc else ''}chunk {chunk} steps/seed {steps} episodes(min) "
                   f"{int(episodes.min())} success(chunk) {np.mean(recent) if recent else float('nan'):.2f} "
-                  f"chunk_s {dt:.2f} env_steps/s {spec.seeds * spec.chunk_steps / dt:,.0f}{note}", flush=True)
+                  f"chunk_s {dt:.2f} env_steps/s {trainer.n_seeds * spec.chunk_steps / dt:,.0f}{note}", flush=True)
         if bar is not None:
             bar.update(int(episodes.min()) - bar.n)
             bar.set_postfix(success=f"{np.mean(recent):.2f}" if recent else "-",
-                            steps_s=f"{spec.seeds * spec.chunk_steps / dt:,.0f}", **({"frozen": len(frozen.at)}
+                            steps_s=f"{trainer.n_seeds * spec.chunk_steps / dt:,.0f}", **({"frozen": len(frozen.at)}
                                                                                   if frozen.at else {}))
     if bar is not None:
         bar.close()
@@ -199,11 +220,12 @@ def _train(trainer, config, spec, out, ckpt, loggers, resuming, old_trainer, pro
     if chunk not in ckpt.all_steps():
         save()
     episodes, env_steps = to_host((state.episodes, state.env_steps))
-    loggers.write(final_scalars(final, int(env_steps.max())))
-    summary = dict(map=trainer.env.name, method=config.method, seeds=spec.seeds, devices=trainer.devices,
+    loggers.write_final(final, int(env_steps.max()))
+    job.final_state = state
+    summary = dict(map=job.map, method=job.method, seeds=trainer.n_seeds, devices=trainer.devices,
                    chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
                    train_wall_s=wall, compile_s=compile_s(), frozen_seeds=frozen.as_json(), final_eval=final)
-    if get_method(config.method).skill_chaining:
+    if hasattr(state, "options"):
         summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
     if is_primary_process():
         _write(out / "summary.json", json.dumps(summary, indent=2))

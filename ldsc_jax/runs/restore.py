@@ -57,7 +57,7 @@ def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:
     finally:
         ckpt.close()
     config = read_run_config(meta, str(checkpoint_dir(path)))
-    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"]), meta
+    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"], padding=meta["run"].get("padding")), meta
 
 
 def restore_state(trainer: Trainer, path: Path, step: int | None = None):
@@ -84,7 +84,7 @@ def load(path: Path, step: int | None = None):
             try:
                 meta = ckpt.restore_meta(candidate)
                 trainer = make_train(read_run_config(meta, str(checkpoint_dir(path))), meta["run"]["seeds"],
-                                     meta["run"]["chunk_steps"])
+                                     meta["run"]["chunk_steps"], padding=meta["run"].get("padding"))
                 state, meta = ckpt.restore(trainer.abstract_state(), candidate)
             except FormatError:
                 raise

@@ -31,6 +31,7 @@ class RunSpec:
     base_seed: int = 0
     init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
     loggers: tuple[str, ...] = ()  # mirrors of the JSONL logs: "tensorboard", "wandb" (ldsc_jax.runs.loggers)
+    padding: dict | None = None   # a sweep grid's cell: the padding its agent was built with (GridPadding as a dict)
 
     def __post_init__(self):
         object.__setattr__(self, "loggers", tuple(self.loggers))   # a list when read from config.json

@@ -23,15 +23,18 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
+import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.agents.ldsc import load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
+from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from
-from ldsc_jax.runs.spec import BadInput, RunSpec
+from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.stats import summarize
@@ -69,6 +72,8 @@ class SweepConfig:
     init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
     loggers: tuple[str, ...] = ()        # every run also logs to these: "tensorboard", "wandb"
+    grid: bool = True                    # the ldsc/dsc/ddpg runs of equal settings as one compiled program
+                                         # (runs.grid; OUT/grid), not one program and process per run
 
 
 PRESETS = {
@@ -158,13 +163,47 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
+def grid_groups(sweep: SweepConfig) -> list[list[int]]:
+    """The cells (indices into `grid(sweep)`) that train as one program each: the ldsc, dsc and
+    ddpg cells from scratch whose run settings and resolved agent settings are equal (with
+    `sweep.grid`; none without). Option-Critic and transfer cells run on their own."""
+    if not sweep.grid:
+        return []
+    groups: dict[str, list[int]] = {}
+    for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
+        if init_from or not get_method(method).skill_chaining:
+            continue
+        spec = run_spec(sweep, map_name)
+        config = with_schedule_budget(run_config(sweep, map_name, method), spec)
+        tasks = len(load_env_tree(envs_mjx.make(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
+        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), tasks], sort_keys=True, default=str)
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
     if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
+    cells = grid(sweep)
+    in_grid = set()
+    for k, group in enumerate(grid_groups(sweep)):
+        in_grid.update(group)
+        dirs = [out / Path(cells[i][0]).stem / cells[i][2] for i in group]
+        if all((d / "summary.json").exists() for d in dirs):
+            summaries.update({i: json.loads((d / "summary.json").read_text()) for i, d in zip(group, dirs)})
+            continue
+        grid_dir = out / ("grid" if k == 0 else f"grid{k}")
+        members = [Cell(run_config(sweep, cells[i][0], cells[i][1]), d, f"{Path(cells[i][0]).stem}/{cells[i][2]}")
+                   for i, d in zip(group, dirs)]
+        done = run_grid(members, run_spec(sweep, cells[group[0]][0]), grid_dir,
+                        resume=resume and (grid_dir / "config.json").exists(), progress=progress, devices=devices)
+        summaries.update(zip(group, done))
     pending = []
-    for i, (map_name, method, label, init_from) in enumerate(grid(sweep)):
+    for i, (map_name, method, label, init_from) in enumerate(cells):
         run_dir = out / Path(map_name).stem / label
+        if i in in_grid:
+            continue
         if (run_dir / "summary.json").exists():
             summaries[i] = json.loads((run_dir / "summary.json").read_text())
             continue
@@ -351,4 +390,5 @@ def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
         data[key] = tuple(data[key])
     data["loggers"] = tuple(data.get("loggers", ()))
     data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
+    data.setdefault("grid", False)    # sweeps written before the grid program ran one program per run
     return SweepConfig(**data)

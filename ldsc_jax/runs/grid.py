@@ -1,0 +1,156 @@
+"""Several (map, method) runs of the LDSC family as one compiled program (`GridTrainer`).
+
+The grid trains into one folder (config.json, episodes.jsonl and evals.jsonl with one row or
+entry per element, summary.json, checkpoints/) with the loop of `runs.loop`, so it resumes
+and survives interruption as a run does. When it has finished, each cell gets the folder a
+run of its own would have written: config.json, episodes.jsonl, evals.jsonl and summary.json
+with its own seeds numbered from 0, and a checkpoint of its seeds' final state, whose
+settings name the grid's padding, so `inspect`, `--init-from` and Table I read it as any run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
+from ldsc_jax.checkpoint import RUN_FORMAT, Checkpoints, run_meta
+from ldsc_jax.runs import logs
+from ldsc_jax.runs.loggers import RunLoggers, forget
+from ldsc_jax.runs.loop import Job, interrupt_signals, run_job
+from ldsc_jax.runs.restore import has_checkpoint
+from ldsc_jax.runs.spec import RunSpec, with_schedule_budget
+from ldsc_jax.sharding import is_primary_process
+from ldsc_jax.train import GridTrainer
+
+ELEMENT_LISTS = ("episodes", "success_rate", "steps", "episode_return")   # per-element lists of an evaluation row
+
+
+class Cell(NamedTuple):
+    """One run of a grid: its config, its folder and its name in progress lines."""
+
+    config: ExperimentConfig
+    run_dir: Path
+    desc: str
+
+
+def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+             devices: int | None = None, stop_after_chunks: int | None = None) -> list[dict[str, Any]] | None:
+    """Train `cells` (`spec.seeds` seeds each) as one program into `out`, then write every cell's
+    run folder; returns the cells' summaries (None if stopped by `stop_after_chunks`). The
+    caller holds the lock of the folder `out` lies in (a sweep's)."""
+    configs = [with_schedule_budget(c.config, spec) for c in cells]
+    trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices)
+    padding = dataclasses.asdict(trainer.padding)
+    settings = {"grid": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
+                "padding": padding, "run": dataclasses.asdict(spec)}
+    cell_spec = dataclasses.replace(spec, padding=padding)
+    cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(cell_spec)} for c in configs]
+    job = Job(trainer, settings, lambda chunk, wall: dict(format=RUN_FORMAT, **settings, chunk=chunk, wall_s=wall),
+              map="grid", method="grid",
+              loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings))
+    if (out / "summary.json").exists():            # trained; the cells' folders are still to be written
+        summary = json.loads((out / "summary.json").read_text())
+        ckpt = Checkpoints(out / "checkpoints")
+        try:
+            job.final_state, meta = ckpt.restore(trainer.abstract_state())
+        finally:
+            ckpt.close()
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        resuming = resume and has_checkpoint(out / "checkpoints")
+        with interrupt_signals() as signals:
+            summary = run_job(job, spec, out, resume, resuming, None, progress, stop_after_chunks, "grid", signals,
+                              None)
+        if summary.get("interrupted"):
+            return None
+    return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_spec)
+            for c in range(len(cells))]
+
+
+class CellLoggers:
+    """A grid's loggers: each cell's own `RunLoggers` in its run folder, fed with its own
+    episodes (its seeds numbered from 0) and evaluations, as a run of its own would be."""
+
+    def __init__(self, names, trainer: GridTrainer, cells: list[Cell], settings: list[dict]):
+        self.trainer = trainer
+        self.local = [{int(e): i for i, e in enumerate(np.flatnonzero(trainer.element_cell == c))}
+                      for c in range(len(cells))]
+        self.cells = [RunLoggers(names, cell.run_dir, s, cell.desc) for cell, s in zip(cells, settings)]
+        self.names = tuple(names)
+
+    def open(self, resumed_step: int | None) -> None:
+        for logger in self.cells:
+            if self.names:
+                logger.out.mkdir(parents=True, exist_ok=True)
+                if resumed_step is None:
+                    forget(logger.out)
+            logger.open(resumed_step)
+
+    def write_chunk(self, rows, eval_row, chunk_end_step: int) -> None:
+        for c, logger in enumerate(self.cells):
+            local = self.local[c]
+            own = [dict(r, seed=local[r["seed"]]) for r in rows if r["seed"] in local]
+            rows_of = np.array(sorted(local))
+            logger.write_chunk(own, eval_row and _cell_eval(eval_row, rows_of, self.trainer.cell_agents[c]),
+                               chunk_end_step)
+
+    def write_final(self, final_eval: dict, step: int) -> None:
+        for c, logger in enumerate(self.cells):
+            logger.write_final(_cell_eval(final_eval, np.array(sorted(self.local[c])), self.trainer.cell_agents[c]),
+                               step)
+
+    def close(self) -> None:
+        for logger in self.cells:
+            logger.close()
+
+
+def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
+               run_dir: Path, spec: RunSpec) -> dict[str, Any]:
+    """Cell `c`'s run folder from the finished grid in `grid_dir`; returns its summary."""
+    rows = np.flatnonzero(trainer.element_cell == c)
+    local = {int(e): i for i, e in enumerate(rows)}            # element -> the cell's own seed number
+    pick = lambda values: [values[e] for e in rows]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    own = dict(summary, map=Path(config.map).stem, method=config.method, seeds=len(rows), grid=str(grid_dir),
+               episodes_per_seed=pick(summary["episodes_per_seed"]),
+               frozen_seeds={str(local[int(e)]): chunk for e, chunk in summary["frozen_seeds"].items()
+                             if int(e) in local},
+               final_eval=_cell_eval(summary["final_eval"], rows, trainer.cell_agents[c]))
+    if "options_in_use" in summary:
+        own["options_in_use"] = pick(summary["options_in_use"])
+    if not is_primary_process():
+        return own
+    cell_state = jax.tree.map(lambda x: x[jnp.asarray(rows)], state)
+    ckpt = Checkpoints(run_dir / "checkpoints")
+    try:
+        ckpt.save(summary["chunks"], cell_state, run_meta(config, dataclasses.asdict(spec), summary["chunks"],
+                                                          summary["train_wall_s"])
+                  | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "grid": str(grid_dir)})
+    finally:
+        ckpt.close()
+    episodes = [dict(r, seed=local[r["seed"]]) for r in logs.read_rows(grid_dir / "episodes.jsonl") if r["seed"] in local]
+    evals = [_cell_eval(r, rows, trainer.cell_agents[c]) for r in logs.read_rows(grid_dir / "evals.jsonl")]
+    logs.write_atomic(run_dir / "config.json", json.dumps(
+        {"format": RUN_FORMAT, "config": config_to_dict(config), "run": dataclasses.asdict(spec),
+         "grid": str(grid_dir)}, indent=2))
+    logs.write_atomic(run_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in episodes))
+    logs.write_atomic(run_dir / "evals.jsonl", "".join(json.dumps(r) + "\n" for r in evals))
+    logs.write_atomic(run_dir / "summary.json", json.dumps(own, indent=2))   # last: the folder is complete
+    return own
+
+
+def _cell_eval(row: dict, rows: np.ndarray, agent) -> dict:
+    """An evaluation row (or a summary's final evaluation) restricted to the elements `rows`."""
+    out = {k: ([v[e] for e in rows] if k in ELEMENT_LISTS else v) for k, v in row.items() if k != "by_task"}
+    if "by_task" in row:
+        names = agent.tree.instructions if agent.tree is not None else ()
+        out["by_task"] = [dict(_cell_eval(t, rows, agent), instruction=names[t["task"]] if t["task"] < len(names)
+                               else t["instruction"]) for t in row["by_task"]]
+    return out
