@@ -38,7 +38,7 @@ def graft_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, 
     n_new = int(np.asarray(new_state.env_steps).shape[0])
     pick = np.arange(n_new) % n_old
     O = min(new.O, old.O)
-    rows = jnp.asarray(np.asarray(old.tree_subgoals))           # subgoals the old run chained
+    rows = jnp.asarray(np.asarray(old.problem.tree_subgoals))           # subgoals the old run chained
     report: dict[str, Any] = dict(seeds_from=pick.tolist(), option_slots=O,
                                   subgoals=[n for n, r in zip(new_trainer.env.subgoal_names, np.asarray(rows)) if r])
 
