@@ -28,6 +28,7 @@ from ldsc_jax.agents.ldsc import LDSC, GridPadding, LDSCState, Problem, load_env
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
 from ldsc_jax.agents.types import Agent, StepInfo
+from ldsc_jax.learners.common import select
 from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
 
 
@@ -91,6 +92,8 @@ class Trainer:
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
         self._init = per_device(self._init_impl, mesh, (P(), seeds, seeds), seeds)
         self._chunk = per_device(self._train_chunk, mesh, (seeds, seeds), (seeds, steps_seeds), donate_argnums=0)
+        self._chunk_some = per_device(self._train_chunk_some, mesh, (seeds, seeds, seeds), (seeds, steps_seeds),
+                                      donate_argnums=0)
         self._structural = per_device(self._structural_impl, mesh, (seeds, seeds), seeds, donate_argnums=0)
         self._fill = per_device(self._fill_one_seed, mesh, (seeds, seeds), seeds, donate_argnums=0) \
             if hasattr(agent, "fill_option_data") else None
@@ -140,14 +143,25 @@ class Trainer:
         step = jax.vmap(lambda s, p: self.agent.bind(p).step(s, learn=True, explore=True))
         return jax.lax.scan(lambda s, _: step(s, problems), state, None, length=self.chunk_steps)
 
+    def _train_chunk_some(self, state: LDSCState, problems, active) -> tuple[LDSCState, StepInfo]:
+        """The chunk, after which the seeds that are not `active` are as they were before it."""
+        new, info = self._train_chunk(state, problems)
+        return select(active, new, state), info
+
     def _structural_impl(self, state: LDSCState, problems) -> LDSCState:
         return jax.vmap(lambda s, p: self.agent.bind(p).structural_update(s))(state, problems)
 
-    def train_chunk(self, state: LDSCState) -> tuple[LDSCState, EpisodeLog]:
-        """Advance every seed `chunk_steps` env steps, then do any pending structural work."""
+    def train_chunk(self, state: LDSCState, active: np.ndarray | None = None) -> tuple[LDSCState, EpisodeLog]:
+        """Advance every seed `chunk_steps` env steps, then do any pending structural work.
+        `active` [seeds] bool: only those seeds advance, the others stay as they were (their
+        episodes still appear in the log; a grid's finished cells)."""
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
-        state, info = self._chunk(state, self.problems)
+        if active is None:
+            state, info = self._chunk(state, self.problems)
+        else:
+            self._chunk_some = self._compiled(self._chunk_some, state, self.problems, self.shard(jnp.asarray(active)))
+            state, info = self._chunk_some(state, self.problems, self.shard(jnp.asarray(active)))
         return self.structural(state), self._episodes(info, start_steps, start_episodes)
 
     def _fill_one_seed(self, state: LDSCState, problems) -> LDSCState:

@@ -19,8 +19,8 @@ CELLS = (("key_room", "ldsc"), ("far_key", "dsc"), ("key_room", "ddpg"))
 CHUNK, CHUNKS, SEEDS = 50, 4, 2
 
 
-def cell(map_name: str, method: str) -> ExperimentConfig:
-    return apply_overrides(ExperimentConfig(method=method, map=map_name, time_limit=60), TINY)
+def cell(map_name: str, method: str, time_limit: int = 60, *overrides: str) -> ExperimentConfig:
+    return apply_overrides(ExperimentConfig(method=method, map=map_name, time_limit=time_limit), (*TINY, *overrides))
 
 
 def leaves(tree, rows):
@@ -104,8 +104,11 @@ def test_grid_refuses_cells_it_cannot_batch():
 
 
 def grid_cells(out):
+    """key_room/ldsc and far_key/dsc, the latter with half the episode length (it finishes first)."""
     from ldsc_jax.runs.grid import Cell
-    return [Cell(cell(*c), out / c[0] / c[1], f"{c[0]}/{c[1]}") for c in CELLS[:2]]
+    # schedule_steps given: the cells' exploration schedules would otherwise follow their own budgets
+    return [Cell(cell(*c, t, "schedule_steps=2000"), out / c[0] / c[1], f"{c[0]}/{c[1]}")
+            for c, t in zip(CELLS[:2], (60, 30))]
 
 
 GRID_SPEC = dict(seeds=2, episodes=3, chunk_steps=50, eval_every=2, eval_episodes=1, checkpoint_every=2)
@@ -126,6 +129,10 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]
     assert [s["method"] for s in straight] == ["ldsc", "dsc"] and straight[0]["seeds"] == 2
+    # Each cell stops where its own budget is reached, as a run of its own would.
+    (ldsc, dsc), chunk = straight, GRID_SPEC["chunk_steps"]
+    assert dsc["chunks"] < ldsc["chunks"] and dsc["env_steps_per_seed"] == dsc["chunks"] * chunk
+    assert min(dsc["episodes_per_seed"]) >= 3 and dsc["env_steps_per_seed"] < ldsc["env_steps_per_seed"]
     for map_name, method in CELLS[:2]:
         a, b = tmp_path / "a" / map_name / method, tmp_path / "b" / map_name / method
         for name in ("episodes.jsonl", "evals.jsonl"):
@@ -135,6 +142,10 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
         trainer_a, state_a, _ = runs.load(a)
         _, state_b, _ = runs.load(b)
         assert trainer_a.n_seeds == 2 and trainer_a.padding is not None and trainer_a.config.method == method
+        summary = json.loads((a / "summary.json").read_text())
+        assert np.asarray(state_a.env_steps).tolist() == [summary["env_steps_per_seed"]] * 2
+        assert max(r["chunk"] for r in map(json.loads, (a / "evals.jsonl").read_text().splitlines())) <= summary["chunks"]
+        assert max(r["chunk"] for r in map(json.loads, (a / "episodes.jsonl").read_text().splitlines())) <= summary["chunks"]
         for (path, x), (_, y) in zip(leaves(state_a, slice(None)), leaves(state_b, slice(None))):
             np.testing.assert_array_equal(x, y, err_msg=path)
     # A cell folder lost after the grid finished is written again, the same, without training.

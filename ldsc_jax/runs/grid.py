@@ -54,7 +54,8 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
     cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(cell_spec)} for c in configs]
     job = Job(trainer, settings, lambda chunk, wall: dict(format=RUN_FORMAT, **settings, chunk=chunk, wall_s=wall),
               map="grid", method="grid",
-              loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings))
+              loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings),
+              groups=trainer.element_cell)
     if (out / "summary.json").exists():            # trained; the cells' folders are still to be written
         summary = json.loads((out / "summary.json").read_text())
         ckpt = Checkpoints(out / "checkpoints")
@@ -93,9 +94,11 @@ class CellLoggers:
                     forget(logger.out)
             logger.open(resumed_step)
 
-    def write_chunk(self, rows, eval_row, chunk_end_step: int) -> None:
+    def write_chunk(self, rows, eval_row, chunk_end_step: int, active=None) -> None:
         for c, logger in enumerate(self.cells):
             local = self.local[c]
+            if active is not None and not active[sorted(local)].any():
+                continue                                   # the cell has finished
             own = [dict(r, seed=local[r["seed"]]) for r in rows if r["seed"] in local]
             rows_of = np.array(sorted(local))
             logger.write_chunk(own, eval_row and _cell_eval(eval_row, rows_of, self.trainer.cell_agents[c]),
@@ -118,7 +121,10 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     local = {int(e): i for i, e in enumerate(rows)}            # element -> the cell's own seed number
     pick = lambda values: [values[e] for e in rows]
     run_dir.mkdir(parents=True, exist_ok=True)
-    own = dict(summary, map=Path(config.map).stem, method=config.method, seeds=len(rows), grid=str(grid_dir),
+    chunks = summary["finished_groups"][str(c)]          # where the cell reached its budget and stopped
+    own = dict({k: v for k, v in summary.items() if k not in ("env_steps_per_element", "finished_groups")},
+               map=Path(config.map).stem, method=config.method, seeds=len(rows), grid=str(grid_dir), chunks=chunks,
+               env_steps_per_seed=summary["env_steps_per_element"][rows[0]],
                episodes_per_seed=pick(summary["episodes_per_seed"]),
                frozen_seeds={str(local[int(e)]): chunk for e, chunk in summary["frozen_seeds"].items()
                              if int(e) in local},
@@ -130,13 +136,13 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     cell_state = jax.tree.map(lambda x: x[jnp.asarray(rows)], state)
     ckpt = Checkpoints(run_dir / "checkpoints")
     try:
-        ckpt.save(summary["chunks"], cell_state, run_meta(config, dataclasses.asdict(spec), summary["chunks"],
-                                                          summary["train_wall_s"])
+        ckpt.save(chunks, cell_state, run_meta(config, dataclasses.asdict(spec), chunks, summary["train_wall_s"])
                   | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "grid": str(grid_dir)})
     finally:
         ckpt.close()
     episodes = [dict(r, seed=local[r["seed"]]) for r in logs.read_rows(grid_dir / "episodes.jsonl") if r["seed"] in local]
-    evals = [_cell_eval(r, rows, trainer.cell_agents[c]) for r in logs.read_rows(grid_dir / "evals.jsonl")]
+    evals = [_cell_eval(r, rows, trainer.cell_agents[c]) for r in logs.read_rows(grid_dir / "evals.jsonl")
+             if r["chunk"] <= chunks]
     logs.write_atomic(run_dir / "config.json", json.dumps(
         {"format": RUN_FORMAT, "config": config_to_dict(config), "run": dataclasses.asdict(spec),
          "grid": str(grid_dir)}, indent=2))

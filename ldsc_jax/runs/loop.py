@@ -51,6 +51,7 @@ class Job:
     map: str
     method: str
     loggers: Callable[..., Any] = RunLoggers   # (names, out, settings, name) -> the run's loggers
+    groups: Any = None           # [seeds] int: seeds that finish together (a grid's cells); None: all at once
     final_state: Any = None      # the state at the end of training (set by the loop)
 
     @classmethod
@@ -168,26 +169,32 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     loggers.open(chunk * spec.chunk_steps if resuming else None)
     trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
+    groups = np.zeros(trainer.n_seeds, int) if job.groups is None else np.asarray(job.groups)
+    # The chunk at which each group reached its budget; its seeds then stay as they were.
+    finished = {int(g): c for g, c in meta.get("finished_groups", {}).items()} if resuming else {}
     save = lambda: _save(ckpt, chunk, state, job.meta(chunk, wall) |
-                         {"compile_s": compile_s(), "frozen_seeds": frozen.as_json()}, signals)
+                         {"compile_s": compile_s(), "frozen_seeds": frozen.as_json(),
+                          "finished_groups": {str(g): c for g, c in finished.items()}}, signals)
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
     while True:
-        episodes, steps = _progress_of(state, frozen)
-        if episodes is None or episodes.min() >= spec.episodes or steps >= spec.max_steps:
+        finished |= _finished_groups(state, frozen, groups, finished, spec, chunk)
+        active = ~np.isin(groups, list(finished))
+        if not active.any():
             break
         if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
             return {"interrupted": True, "chunk": chunk}
+        episodes, steps = _progress_of(state, frozen, active)
         t0, compiled_before = time.perf_counter(), trainer.compile_s
-        state, log = trainer.train_chunk(state)
+        state, log = trainer.train_chunk(state, None if active.all() else active)
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0 - (trainer.compile_s - compiled_before)   # a structural program's first use
         wall += dt
         chunk += 1
         done_chunks += 1
         state = frozen.after_chunk(state, chunk, desc)
-        rows = frozen.keep_rows(log.rows())
+        rows = [r for r in frozen.keep_rows(log.rows()) if active[r["seed"]]]
         for r in rows:
             r["chunk"] = chunk
         _append(out / "episodes.jsonl", rows, ckpt)
@@ -197,12 +204,12 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
             eval_row = dict(chunk=chunk, env_steps=steps + spec.chunk_steps, episodes=to_host(state.episodes).tolist(),
                             **ev)
             _append(out / "evals.jsonl", [eval_row], ckpt)
-        loggers.write_chunk(rows, eval_row, steps + spec.chunk_steps)
+        loggers.write_chunk(rows, eval_row, steps + spec.chunk_steps, active)
         if chunk % spec.checkpoint_every == 0:
             save()
-        episodes, steps = _progress_of(state, frozen)
+        episodes, steps = _progress_of(state, frozen, active)
         if episodes is None:
-            break
+            continue
         recent = [r["success"] for r in rows]
         note = f" frozen seeds {sorted(frozen.at)}" if frozen.at else ""
         if bar is None and (chunk % 10 == 0 or chunk == 1):
@@ -225,6 +232,9 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     summary = dict(map=job.map, method=job.method, seeds=trainer.n_seeds, devices=trainer.devices,
                    chunks=chunk, env_steps_per_seed=int(env_steps[0]), episodes_per_seed=episodes.tolist(),
                    train_wall_s=wall, compile_s=compile_s(), frozen_seeds=frozen.as_json(), final_eval=final)
+    if job.groups is not None:
+        summary.update(env_steps_per_element=env_steps.tolist(),
+                       finished_groups={str(g): c for g, c in sorted(finished.items())})
     if hasattr(state, "options"):
         summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
     if is_primary_process():
@@ -232,11 +242,29 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     return summary
 
 
-def _progress_of(state, frozen: FrozenSeeds) -> tuple[np.ndarray | None, int]:
-    """(episodes of each seed that is not frozen, env steps per seed); None once all are frozen."""
+def _progress_of(state, frozen: FrozenSeeds, among: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
+    """(episodes of each seed that is not frozen (of `among`), env steps per seed); None once all are frozen."""
     episodes, env_steps = to_host((state.episodes, state.env_steps))
     alive = np.array([s not in frozen.at for s in range(len(episodes))])
-    return (episodes[alive] if alive.any() else None), int(env_steps.max())
+    if among is not None:
+        alive &= among
+    return (episodes[alive] if alive.any() else None), int(env_steps[alive].max() if alive.any() else env_steps.max())
+
+
+def _finished_groups(state, frozen: FrozenSeeds, groups: np.ndarray, finished: dict[int, int], spec: RunSpec,
+                     chunk: int) -> dict[int, int]:
+    """The groups that reach their budget at `chunk`: every seed that is not frozen has
+    `spec.episodes` episodes, or `spec.max_steps` env steps (or every seed is frozen)."""
+    episodes, env_steps = to_host((state.episodes, state.env_steps))
+    alive = np.array([s not in frozen.at for s in range(len(episodes))])
+    out = {}
+    for g in np.unique(groups):
+        if int(g) in finished:
+            continue
+        mine, live = groups == g, (groups == g) & alive
+        if not live.any() or episodes[live].min() >= spec.episodes or env_steps[mine].max() >= spec.max_steps:
+            out[int(g)] = chunk
+    return out
 
 
 def _latest_format(ckpt: Checkpoints):
