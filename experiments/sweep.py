@@ -62,9 +62,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=None,
                    help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
                         "methods side by side) or Weights & Biases; repeatable; kept on --resume")
-    p.add_argument("--no-grid", dest="grid", action="store_false", default=None,
-                   help="train every run as its own program (and process, see --jobs) instead of the ldsc, dsc "
-                        "and ddpg runs of equal settings as one compiled program (OUT/grid)")
+    grid = p.add_mutually_exclusive_group()
+    grid.add_argument("--grid", dest="grid", action="store_const", const=True, default=None,
+                      help="train the ldsc, dsc and ddpg runs of equal settings as one compiled program (OUT/grid); "
+                           "the default on a GPU, where the runs would otherwise go one after another")
+    grid.add_argument("--no-grid", dest="grid", action="store_const", const=False,
+                      help="train every run as its own program, in its own worker process (--jobs); the default "
+                           "on a CPU with several cores, where that is faster")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -159,9 +159,11 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
 def test_sweeps_group_the_ldsc_family_into_grid_programs():
     from ldsc_jax.runs import sweep as sweep_lib
     quick = sweep_lib.PRESETS["quick"]
-    assert quick.grid and sweep_lib.grid_groups(quick) == [[0, 1]]
-    assert sweep_lib.grid_groups(dataclasses.replace(quick, grid=False)) == []
-    paper = sweep_lib.PRESETS["paper"]
+    assert quick.grid is None and sweep_lib.grid_groups(quick) == []          # undecided
+    assert sweep_lib.resolve_grid(quick, jobs=1).grid is True and sweep_lib.resolve_grid(quick, jobs=2).grid is False
+    assert sweep_lib.resolve_grid(dataclasses.replace(quick, grid=False), jobs=1).grid is False
+    assert sweep_lib.grid_groups(dataclasses.replace(quick, grid=True)) == [[0, 1]]
+    paper = dataclasses.replace(sweep_lib.PRESETS["paper"], grid=True)
     cells = sweep_lib.grid(paper)
     groups = sweep_lib.grid_groups(paper)
     # Tunnel's 700 episodes stretch its schedules differently: its own program; Option-Critic none.

@@ -72,8 +72,9 @@ class SweepConfig:
     init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
     loggers: tuple[str, ...] = ()        # every run also logs to these: "tensorboard", "wandb"
-    grid: bool = True                    # the ldsc/dsc/ddpg runs of equal settings as one compiled program
-                                         # (runs.grid; OUT/grid), not one program and process per run
+    grid: bool | None = None             # the ldsc/dsc/ddpg runs of equal settings as one compiled program
+                                         # (runs.grid; OUT/grid) instead of one program (and process) per run;
+                                         # None: decided at the start (see `resolve_grid`), then kept
 
 
 PRESETS = {
@@ -163,11 +164,20 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
+def resolve_grid(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
+    """`sweep` with `grid` decided: one program per group of equal settings, unless the runs
+    would train side by side in several worker processes (a CPU with several cores, or
+    `jobs` > 1), which on a 2-core CPU is faster (the quick preset: 241 s against 282 s)."""
+    if sweep.grid is not None:
+        return sweep
+    return dataclasses.replace(sweep, grid=(jobs or default_jobs(len(grid(sweep)))) == 1)
+
+
 def grid_groups(sweep: SweepConfig) -> list[list[int]]:
     """The cells (indices into `grid(sweep)`) that train as one program each: the ldsc, dsc and
     ddpg cells from scratch whose run settings and resolved agent settings are equal (with
     `sweep.grid`; none without). Option-Critic and transfer cells run on their own."""
-    if not sweep.grid:
+    if not sweep.grid:       # False, or None (undecided: see resolve_grid)
         return []
     groups: dict[str, list[int]] = {}
     for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
@@ -182,6 +192,7 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
 
 
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
+    sweep = resolve_grid(sweep, jobs)
     if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
