@@ -60,7 +60,7 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
         summary = json.loads((out / "summary.json").read_text())
         ckpt = Checkpoints(out / "checkpoints")
         try:
-            job.final_state, meta = ckpt.restore(trainer.abstract_state())
+            job.final_state, _ = ckpt.restore(trainer.abstract_state())
         finally:
             ckpt.close()
     else:
