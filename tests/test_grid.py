@@ -171,3 +171,15 @@ def test_sweeps_group_the_ldsc_family_into_grid_programs():
     assert all(cells[i][1] != "option_critic" for g in groups for i in g) and sum(map(len, groups)) == 12
     saved = {k: v for k, v in dataclasses.asdict(quick).items() if k != "grid"}    # a sweep.json of an older version
     assert sweep_lib.sweep_from_dict(saved).grid is False
+
+
+def test_grid_commands_refuse_bad_input(capsys):
+    from experiments import bench, sweep as sweep_mod
+    assert bench.main(["grid", "--methods", "ldsc,option_critic"]) == 2
+    assert "option_critic has its own agent" in capsys.readouterr().err
+    assert bench.main(["grid", "--maps", "nowhere"]) == 2
+    assert "unknown map 'nowhere'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as both:
+        sweep_mod.parse_args(["--grid", "--no-grid"])
+    assert both.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+    assert sweep_mod.parse_args(["--no-grid", "--out", "/nonexistent/x"])[0].grid is False
