@@ -107,7 +107,7 @@ def test_dsc_and_ddpg_pursue_only_the_final_goal():
     dsc = LDSC(LDSCConfig(), env, None, "dsc")
     for events in ([], [["key"]], [["key"], ["remote"]], [["remote", "key"]]):
         assert walk(dsc, env, 0, *events) == [False, False, True]
-    assert dsc.O == 5 and dsc.tree_subgoals.tolist() == [False, False, True]
+    assert dsc.O == 5 and dsc.problem.tree_subgoals.tolist() == [False, False, True]
     ddpg = LDSC(LDSCConfig(), env, None, "ddpg")
     assert ddpg.O == 1
     with pytest.raises(ValueError, match="method"):
