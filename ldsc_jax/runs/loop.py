@@ -172,9 +172,9 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     groups = np.zeros(trainer.n_seeds, int) if job.groups is None else np.asarray(job.groups)
     # The chunk at which each group reached its budget; its seeds then stay as they were.
     finished = {int(g): c for g, c in meta.get("finished_groups", {}).items()} if resuming else {}
+    grouped = lambda: {} if job.groups is None else {"finished_groups": {str(g): c for g, c in finished.items()}}
     save = lambda: _save(ckpt, chunk, state, job.meta(chunk, wall) |
-                         {"compile_s": compile_s(), "frozen_seeds": frozen.as_json(),
-                          "finished_groups": {str(g): c for g, c in finished.items()}}, signals)
+                         {"compile_s": compile_s(), "frozen_seeds": frozen.as_json(), **grouped()}, signals)
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
