@@ -313,6 +313,8 @@ class GridTrainer(Trainer):
         agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
         self.cells, self.padding, self.cell_agents = configs, padding, agents
         self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)
+        # [cells, n_seeds] the elements of each cell, in its own seed order
+        self.cell_elements = np.arange(len(configs) * n_seeds).reshape(len(configs), n_seeds)
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
                     seeds, chunk_steps, devices)

@@ -81,8 +81,6 @@ class CellLoggers:
 
     def __init__(self, names, trainer: GridTrainer, cells: list[Cell], settings: list[dict]):
         self.trainer = trainer
-        self.local = [{int(e): i for i, e in enumerate(np.flatnonzero(trainer.element_cell == c))}
-                      for c in range(len(cells))]
         self.cells = [RunLoggers(names, cell.run_dir, s, cell.desc) for cell, s in zip(cells, settings)]
         self.names = tuple(names)
 
@@ -96,17 +94,16 @@ class CellLoggers:
 
     def write_chunk(self, rows, eval_row, chunk_end_step: int, active=None) -> None:
         for c, logger in enumerate(self.cells):
-            local = self.local[c]
-            if active is not None and not active[sorted(local)].any():
+            elements = self.trainer.cell_elements[c]
+            if active is not None and not active[elements].any():
                 continue                                   # the cell has finished
-            own = [dict(r, seed=local[r["seed"]]) for r in rows if r["seed"] in local]
-            rows_of = np.array(sorted(local))
-            logger.write_chunk(own, eval_row and _cell_eval(eval_row, rows_of, self.trainer.cell_agents[c]),
+            own = _cell_rows(rows, elements)
+            logger.write_chunk(own, eval_row and _cell_eval(eval_row, elements, self.trainer.cell_agents[c]),
                                chunk_end_step)
 
     def write_final(self, final_eval: dict, step: int) -> None:
         for c, logger in enumerate(self.cells):
-            logger.write_final(_cell_eval(final_eval, np.array(sorted(self.local[c])), self.trainer.cell_agents[c]),
+            logger.write_final(_cell_eval(final_eval, self.trainer.cell_elements[c], self.trainer.cell_agents[c]),
                                step)
 
     def close(self) -> None:
@@ -117,7 +114,7 @@ class CellLoggers:
 def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
                run_dir: Path, spec: RunSpec) -> dict[str, Any]:
     """Cell `c`'s run folder from the finished grid in `grid_dir`; returns its summary."""
-    rows = np.flatnonzero(trainer.element_cell == c)
+    rows = trainer.cell_elements[c]
     local = {int(e): i for i, e in enumerate(rows)}            # element -> the cell's own seed number
     pick = lambda values: [values[e] for e in rows]
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -140,7 +137,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
                   | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "grid": str(grid_dir)})
     finally:
         ckpt.close()
-    episodes = [dict(r, seed=local[r["seed"]]) for r in logs.read_rows(grid_dir / "episodes.jsonl") if r["seed"] in local]
+    episodes = _cell_rows(logs.read_rows(grid_dir / "episodes.jsonl"), rows)
     evals = [_cell_eval(r, rows, trainer.cell_agents[c]) for r in logs.read_rows(grid_dir / "evals.jsonl")
              if r["chunk"] <= chunks]
     logs.write_atomic(run_dir / "config.json", json.dumps(
@@ -150,6 +147,12 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     logs.write_atomic(run_dir / "evals.jsonl", "".join(json.dumps(r) + "\n" for r in evals))
     logs.write_atomic(run_dir / "summary.json", json.dumps(own, indent=2))   # last: the folder is complete
     return own
+
+
+def _cell_rows(rows: list[dict], elements: np.ndarray) -> list[dict]:
+    """The episode rows of `elements` (one cell's), each seed numbered as the cell's own."""
+    local = {int(e): i for i, e in enumerate(elements)}
+    return [dict(r, seed=local[r["seed"]]) for r in rows if r["seed"] in local]
 
 
 def _cell_eval(row: dict, rows: np.ndarray, agent) -> dict:
