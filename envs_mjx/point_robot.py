@@ -6,13 +6,16 @@ heading, a[1] the turn rate (DSC semantics: at full command the robot moves abou
 turns 1 radian per env step). The commands drive velocity actuators, so MJX integrates the
 motion and the walls stop the robot by contact.
 
-Physics choices (see docs/ENVIRONMENTS.md): timestep 0.01 s, Euler, 10 substeps per env
-step (0.1 s of simulated time), mass 1, velocity gains kv = 25 (x, y) and 2.5 (heading, with
-inertia 0.1), so the velocity follows its command with a 0.04 s time constant; top speed
-10 units/s = 1 unit per env step, top turn rate 10 rad/s = 1 rad per env step. The robot
-moves at most 0.1 units per substep, a fifth of the thinnest wall (0.5), so it cannot
-tunnel; a full-speed hit penetrates the soft contact by at most about 0.1 (with 0.02 s and
-5 substeps it was 0.2). Contacts are frictionless (condim 1): the robot slides along walls.
+Physics choices (see docs/ENVIRONMENTS.md): timestep 0.02 s, Euler, 5 substeps per env step
+(0.1 s of simulated time), the CG solver with 2 iterations of up to 4 line-search steps, mass
+1, velocity gains kv = 25 (x, y) and 2.5 (heading, with inertia 0.1), so the velocity follows
+its command with a 0.04 s time constant (within 3% of it after one env step); top speed 10
+units/s = 1 unit per env step, top turn rate 10 rad/s = 1 rad per env step. The robot moves at
+most 0.2 units per substep, less than half the thinnest wall (0.5), so it cannot tunnel; a
+full-speed hit overlaps the soft contact by at most about 0.2 (0.01 s x 10 substeps with Newton
+4/4, the settings of runs before 2026-12-17: 0.1, at twice the cost). Contacts are frictionless
+(condim 1): the robot slides along walls. Features the model does not have (joint limits,
+equality constraints, springs, joint damping, friction loss, sensors) are switched off.
 Only robot-wall pairs collide.
 """
 
@@ -34,8 +37,8 @@ from envs_mjx.layout import COLORS, MapSpec
 class PhysicsConfig:
     """Point-robot physics settings; the defaults are documented in the module docstring."""
 
-    timestep: float = 0.01
-    frame_skip: int = 10
+    timestep: float = 0.02
+    frame_skip: int = 5
     max_speed: float = 10.0      # units/s at a[0] = 1  (1 unit per env step)
     max_turn_rate: float = 10.0  # rad/s at a[1] = 1   (1 rad per env step)
     kv_linear: float = 25.0
@@ -43,8 +46,26 @@ class PhysicsConfig:
     mass: float = 1.0
     inertia: float = 0.1
     robot_radius: float = 0.5
-    solver_iterations: int = 4
+    solver_iterations: int = 2
     ls_iterations: int = 4
+    solver: str = "CG"           # MJX constraint solver: "CG" or "Newton"
+    integrator: str = "Euler"    # "Euler" or "implicitfast" (velocity actuators integrated implicitly)
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"physics.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"physics.integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
+        for name in ("frame_skip", "solver_iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"physics.{name} must be a positive integer, got {value!r}")
+        if not self.timestep > 0:
+            raise ValueError(f"physics.timestep must be positive, got {self.timestep!r}")
+
+
+SOLVERS = ("Newton", "CG")
+INTEGRATORS = ("Euler", "implicitfast")
 
 
 GEOMETRY = ("geom_pos", "geom_size", "geom_aabb", "geom_rbound")   # the model leaves that differ between maps
@@ -120,9 +141,10 @@ def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(), walls: i
     p = physics
     model_name = spec.name if walls is None else "maze"
     return f"""<mujoco model="{model_name}">
-  <option timestep="{p.timestep:g}" integrator="Euler" gravity="0 0 0"
+  <option timestep="{p.timestep:g}" integrator="{p.integrator}" solver="{p.solver}" gravity="0 0 0"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}">
-    <flag eulerdamp="disable"/>
+    <flag eulerdamp="disable" frictionloss="disable" limit="disable" equality="disable" spring="disable"
+          damper="disable" filterparent="disable" sensor="disable"/>
   </option>
   <default><geom contype="0" conaffinity="0" condim="1" friction="0 0 0"/></default>
   <worldbody>

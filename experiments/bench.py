@@ -1,6 +1,7 @@
 """Throughput benchmarks.
 
     python -m experiments.bench env [--map point_maze] [--batch 256,1024,8192] [--steps 200]
+    python -m experiments.bench env --map four_rooms --batch 64 --variant cg:physics.solver=CG   # side by side
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
     python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
@@ -21,6 +22,7 @@ the ratio, and compile time. `--json FILE` writes the rows for tracking.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -101,16 +103,17 @@ def env_programs(env, batch: int, steps: int):
     return env_rollout, bare_rollout, data0
 
 
-def bench_env(map_name: str, batches: Sequence[int], steps: int) -> list[dict]:
+def bench_env(map_name: str, batches: Sequence[int], steps: int, physics=None) -> list[dict]:
     import envs_mjx
 
-    env = envs_mjx.make(map_name)
+    env = envs_mjx.make(map_name, physics=physics)
     rows = []
     for batch in batches:
         env_fn, bare_fn, data0 = env_programs(env, batch, steps)
         env_compile, env_t = _time(env_fn, jax.random.PRNGKey(1))
         bare_compile, bare_t = _time(bare_fn, data0)
         row = dict(map=map_name, batch=batch, steps=steps, frame_skip=env.physics.frame_skip,
+                   physics=dataclasses.asdict(env.physics),
                    walls=len(env.spec.walls), env_steps_per_s=batch * steps / env_t,
                    bare_env_steps_per_s=batch * steps / bare_t, ratio_bare_over_env=env_t / bare_t,
                    compile_s=env_compile, device=_device_name())
@@ -163,10 +166,13 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0
         state = trainer.structural(state)
+        kernels = None
         if profile_dir:
-            with jax.profiler.trace(os.path.join(profile_dir, f"{method}_{seeds}")):
-                state, _ = trainer.train_chunk(state)
+            trace_dir = os.path.join(profile_dir, f"{method}_{seeds}")
+            with jax.profiler.trace(trace_dir):
+                state, _ = trainer._chunk(state, trainer.problems)
                 jax.block_until_ready(state.env_steps)
+            kernels = device_events_per_step(trace_dir, steps)
         new_option_ms = None
         if trainer._fill is not None and trainer.agent.O > 1:
             # The structural work of one new option (its data and first DDPG steps), one seed's.
@@ -180,16 +186,55 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
-                   new_option_ms=new_option_ms, device=_device_name())
+                   new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(trainer, state, seeds),
+                   device_events_per_step=kernels)
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
         print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
               f"{row['env_steps_per_s']:>10,.0f} env steps/s | "
               f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
-              + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else ""), flush=True)
+              + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
+              + (f" | {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} MiB "
+                 "per seed-step (XLA estimate)" if row["flops_per_seed_step"] else ""), flush=True)
+        for line, n in (kernels or {}).items():
+            print(f"    {n:10.1f} events/step  {line}", flush=True)
         del state
     return rows
+
+
+def _cost_per_seed_step(trainer, state, seeds: int) -> dict:
+    """XLA's estimate of the FLOPs and bytes accessed of one step of the compiled chunk, per seed
+    (a roofline's inputs). XLA's cost model counts a loop's body once: the chunk's scan body is
+    one env step, and the physics substeps and solver iterations inside it are counted once each
+    (an undercount of the physics, a small share of the FLOPs)."""
+    try:
+        cost = trainer._chunk.lower(state, trainer.problems).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        per = seeds
+        return dict(flops_per_seed_step=cost.get("flops", 0.0) / per,
+                    bytes_per_seed_step=cost.get("bytes accessed", 0.0) / per)
+    except Exception as err:         # not every backend reports costs
+        return dict(flops_per_seed_step=None, bytes_per_seed_step=None, cost_error=repr(err)[:200])
+
+
+def device_events_per_step(trace_dir: str, steps: int) -> dict | None:
+    """Events per env step on each device plane of a jax.profiler trace (on a GPU: kernels and
+    memcpys per line, e.g. the stream lines), or None when the trace has no device plane (CPU)."""
+    import glob
+    from jax.profiler import ProfileData
+    files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True))
+    if not files:
+        return None
+    counts = {}
+    for plane in ProfileData.from_file(files[-1]).planes:
+        if not plane.name.startswith("/device:"):
+            continue
+        for line in plane.lines:
+            n = sum(1 for _ in line.events)
+            if n:
+                counts[f"{plane.name} | {line.name}"] = n / steps
+    return counts or None
 
 
 def _chunk_timing(trainer, repeats: int = 2) -> dict:
@@ -244,6 +289,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_env.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
     p_env.add_argument("--batch", default="256,1024", help="comma-separated batch sizes (default 256,1024)")
     p_env.add_argument("--steps", type=int, default=100, help="env steps per timed rollout (default 100)")
+    p_env.add_argument("--set", action="append", default=[], metavar="physics.KEY=VALUE",
+                       help="physics override, e.g. --set physics.solver=CG")
+    p_env.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
+                       help="also time these physics settings (on top of --set) side by side in the same process")
     p_env.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_train = sub.add_parser("train", help="the full training loop against the bare environment")
     p_train.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
@@ -282,19 +331,38 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     import envs_mjx
+    from ldsc_jax.agents.config import ExperimentConfig, OverrideError, apply_overrides
+    variants = [("base", [])] + [_variant(v) for v in args.variant]
     try:
         envs_mjx.load_spec(args.map)
-    except envs_mjx.LayoutError as err:
+        physics = {}
+        for name, sets in variants:
+            sets = [*args.set, *sets]
+            if any(not kv.startswith("physics.") for kv in sets):
+                raise OverrideError(f"--set/--variant: the env benchmark takes physics settings only "
+                                    f"(physics.KEY=VALUE), got {sets}")
+            physics[name] = apply_overrides(ExperimentConfig(map=args.map), sets).physics
+    except (envs_mjx.LayoutError, OverrideError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     from experiments.cli import announce_backend
     announce_backend()            # jax, backend and devices, on stderr
     print(f"host {_host()}")
-    rows = bench_env(args.map, batches, args.steps)
+    rows = []
+    for name, sets in variants:
+        if len(variants) > 1:
+            print(f"{name}: {';'.join(sets) or 'defaults'}", flush=True)
+        rows += [dict(variant=name, overrides=sets, **r) for r in bench_env(args.map, batches, args.steps, physics[name])]
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
     return 0
+
+
+def _variant(text: str) -> tuple[str, list[str]]:
+    """NAME:KEY=VALUE;KEY=VALUE as (NAME, [KEY=VALUE, ...])."""
+    name, _, sets = text.partition(":")
+    return name, [kv for kv in sets.split(";") if kv]
 
 
 def _main_train(args) -> int:
@@ -312,10 +380,7 @@ def _main_train(args) -> int:
         return 2
     announce_backend()
     print(f"host {_host()}")
-    variants = [("base", [])]
-    for v in args.variant:
-        name, _, sets = v.partition(":")
-        variants.append((name, [kv for kv in sets.split(";") if kv]))
+    variants = [("base", [])] + [_variant(v) for v in args.variant]
     rows = []
     for name, sets in variants:
         for row in bench_train(args.map, args.method, counts, args.steps, [*args.set, *sets], args.tree,

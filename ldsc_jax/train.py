@@ -68,7 +68,7 @@ class Trainer:
 
     def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
                  padding: GridPadding | None = None):
-        env = envs_mjx.make(config.map, time_limit=config.time_limit, padding=padding and padding.env)
+        env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics, padding=padding and padding.env)
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
         agent = build_agent(config, env, tree, padding)
         self.padding = padding
@@ -289,7 +289,7 @@ class GridTrainer(Trainer):
     default the smallest that covers them), so the grid has one shape whatever its cells. An
     element's random streams come from its own seed number alone, so its results do not depend
     on what else the batch holds, given the same padding. The cells must share one agent config
-    (`ExperimentConfig.agent`, including `schedule_steps`)."""
+    (`ExperimentConfig.agent`, including `schedule_steps`) and one physics (`ExperimentConfig.physics`)."""
 
     def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
                  devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0):
@@ -299,17 +299,17 @@ class GridTrainer(Trainer):
         for c in configs:
             if not get_method(c.method).skill_chaining:
                 raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
-            if c.agent != configs[0].agent:
+            if c.agent != configs[0].agent or c.physics != configs[0].physics:
                 raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
-                                 "agent settings; a grid shares one (run them as separate grids)")
+                                 "agent or physics settings; a grid shares one (run them as separate grids)")
         specs = [envs_mjx.load_spec(c.map) for c in configs]
-        plain = [envs_mjx.make(c.map, time_limit=c.time_limit) for c in configs]
+        plain = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics) for c in configs]
         trees = [load_env_tree(env, c.tree) if get_method(c.method).uses_tree else None for c, env in zip(configs, plain)]
         if padding is None:
             shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
             padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
-        envs = [envs_mjx.make(c.map, time_limit=c.time_limit, padding=padding.env) for c in configs]
+        envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
         agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
         self.cells, self.padding, self.cell_agents = configs, padding, agents
         self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)

@@ -81,12 +81,17 @@ def _box_distance(xy, walls):
     return np.linalg.norm(d, axis=-1).min(axis=-1)
 
 
-@pytest.mark.parametrize("name", ["four_rooms", "tunnel"])
-def test_no_wall_overlap_under_long_random_rollouts(name):
-    env = get_env(name)
-    batch, steps = 128, 300
+def test_no_wall_overlap_under_long_random_rollouts_on_every_map():
+    # Every map in one program: padded alike and bound to its own walls (as a sweep's grid is).
+    names = envs_mjx.names()
+    padding = envs_mjx.Padding.covering([envs_mjx.load_spec(n) for n in names])
+    envs = [envs_mjx.make(n, padding=padding) for n in names]
+    params = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *[e.params for e in envs])
+    batch, steps = 64, 300
 
-    def rollout(key):
+    def rollout(p, key):
+        env = envs[0].bind(p)
+
         def body(carry, k):
             s, a = carry
             a = jnp.clip(0.7 * a + 0.6 * jax.random.normal(k, (2,)), -1, 1).at[0].set(1.0)
@@ -96,14 +101,17 @@ def test_no_wall_overlap_under_long_random_rollouts(name):
         _, xy = jax.lax.scan(body, (env.reset(k0), jnp.zeros(2)), jax.random.split(k1, steps))
         return xy
 
-    xy = np.asarray(jax.jit(jax.vmap(rollout))(jax.random.split(jax.random.PRNGKey(0), batch)))
-    dist = _box_distance(xy.reshape(-1, 2), np.array(env.spec.walls))
-    # Soft contacts allow a few hundredths of penetration; the sphere radius is 0.5.
-    assert dist.min() > 0.5 - 0.1, dist.min()
-    assert all(env.spec.is_free(x, y) for x, y in xy.reshape(-1, 2)[::97])
-    # The robot really moves about 1 unit per step at full speed (it travels far).
-    travel = np.linalg.norm(np.diff(xy, axis=1), axis=-1).mean()
-    assert 0.5 < travel <= 1.05, travel
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    xy = np.asarray(jax.jit(jax.vmap(jax.vmap(rollout, (None, 0)), (0, None)))(params, keys))
+    for name, env, path in zip(names, envs, xy):
+        dist = _box_distance(path.reshape(-1, 2), np.array(env.spec.walls))
+        # The centre never enters a wall; the soft contact lets the sphere (radius 0.5) overlap
+        # a wall by at most 0.25 at full speed (DSC's own env ignored the radius: 0.5).
+        assert dist.min() > 0.5 - 0.25, (name, dist.min())
+        assert all(env.spec.is_free(x, y) for x, y in path.reshape(-1, 2)[::97]), name
+        # The robot really moves about 1 unit per step at full speed (it travels far).
+        travel = np.linalg.norm(np.diff(path, axis=1), axis=-1).mean()
+        assert 0.5 < travel <= 1.05, (name, travel)
 
 
 def waypoint_run(env, waypoints, key=0, steps=None, start=None):

@@ -126,6 +126,29 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
 
 
+def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep, tmp_path):
+    """A default changed between start and resume does not change a started run: the sweep
+    reads each started run's config.json (and a grid's its own), not today's defaults."""
+    sweep, out = finished_sweep
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    run_dir = copy / "tiny_room" / "dsc"
+    saved = json.loads((run_dir / "config.json").read_text())
+    saved["config"]["physics"] = config_io.config_to_dict(ExperimentConfig(physics=config_io.LEGACY_PHYSICS))["physics"]
+    (run_dir / "config.json").write_text(json.dumps(saved))
+    for name in ("summary.json", "episodes.jsonl", "evals.jsonl"):
+        (run_dir / name).unlink()
+    shutil.rmtree(run_dir / "checkpoints")         # started, no checkpoint yet: it starts over, as it started
+    assert sweep_mod.main(["--out", str(copy), "--resume", "--no-progress"]) == 0
+    physics = runs.load(run_dir)[0].env.physics
+    assert physics == config_io.LEGACY_PHYSICS != ExperimentConfig().physics
+    assert json.loads((run_dir / "summary.json").read_text())["episodes_per_seed"]
+    # Settings written before config.json held the physics read back as the physics of that time.
+    old = config_io.config_to_dict(ExperimentConfig())
+    del old["physics"]
+    assert config_io.config_from_dict(old).physics == config_io.LEGACY_PHYSICS
+
+
 def _as_format_2(run_dir):
     """Rewrite a run's config.json and checkpoint metas as run format 2 wrote them."""
     flat = lambda c: {k: v for k, v in c.items() if k != "agent"} | c["agent"]
@@ -144,6 +167,8 @@ def _as_format_2(run_dir):
     (["--set", "gestation"], "expected KEY=VALUE"),
     (["--set", "ddpg.gamma=0.5"], "unknown field 'gamma'"),     # removed: it never changed anything
     (["--maps", "u_maze,e_maze", "--tree", "x.json"], "--tree applies to one map"),
+    (["--set", "physics.solver=cg"], "physics.solver must be one of Newton, CG, got 'cg'"),
+    (["--set", "physics.frame_skip=0"], "physics.frame_skip must be a positive integer"),
 ])
 def test_bad_sweep_values_exit_2_before_writing(tmp_path, capsys, argv, phrase):
     out = tmp_path / "never"

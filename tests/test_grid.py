@@ -10,6 +10,7 @@ import pytest
 import envs_mjx
 from envs_mjx.point_robot import PARKED
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.runs.spec import with_schedule_budget
 from ldsc_jax.train import GridTrainer
 from tests.test_envs import waypoint_run
 
@@ -99,8 +100,10 @@ def test_grid_refuses_cells_it_cannot_batch():
     with pytest.raises(ValueError, match="own agent"):
         GridTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
     other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
-    with pytest.raises(ValueError, match="different agent settings"):
+    with pytest.raises(ValueError, match="different agent or physics settings"):
         GridTrainer([cell("key_room", "ldsc"), other], 1)
+    with pytest.raises(ValueError, match="different agent or physics settings"):
+        GridTrainer([cell("key_room", "ldsc"), apply_overrides(cell("key_room", "dsc"), ("physics.frame_skip=10",))], 1)
 
 
 def grid_cells(out):
@@ -125,6 +128,11 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     assert run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
                     stop_after_chunks=2) is None
     assert not (tmp_path / "b" / "key_room" / "ldsc" / "summary.json").exists()
+    # A resumed sweep rebuilds the grid's cells from the settings the grid started with.
+    from ldsc_jax.runs.sweep import started_grid_configs
+    started = started_grid_configs(tmp_path / "b" / "grid")
+    assert list(started) == [f"{m}/{k}" for m, k in CELLS[:2]]
+    assert list(started.values()) == [with_schedule_budget(c.config, spec) for c in grid_cells(tmp_path / "b")]
     resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
     strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]

@@ -9,6 +9,7 @@ import dataclasses
 import json
 from typing import Any, Sequence
 
+from envs_mjx.point_robot import PhysicsConfig
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.agents.option_critic import OptionCriticConfig
 from ldsc_jax.classifiers import ClassifierConfig
@@ -129,6 +130,7 @@ class ExperimentConfig:
     map: str = "point_maze"          # shipped map name or layout-file path
     tree: str | None = None          # subgoal-tree JSON; None = the shipped tree of the map
     time_limit: int | None = None    # episode length override (None: the map's own)
+    physics: PhysicsConfig = PhysicsConfig()   # MJX settings of the point robot (envs_mjx.point_robot)
     agent: LDSCConfig = LDSCConfig()
     option_critic: OptionCriticConfig = OptionCriticConfig()
 
@@ -159,6 +161,9 @@ EXPERIMENT_FIELDS = tuple(f.name for f in dataclasses.fields(ExperimentConfig) i
 # Fields added after run format 2 began, with the values that reproduce the runs written before
 # them (a saved config lacking a field resumes as it was trained).
 LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
+# The physics of runs saved before config.json held it.
+LEGACY_PHYSICS = PhysicsConfig(timestep=0.01, frame_skip=10, solver="Newton", integrator="Euler",
+                               solver_iterations=4, ls_iterations=4)
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
 _SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
@@ -181,9 +186,10 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
                 "agent": {k: v for k, v in data.items() if k not in EXPERIMENT_FIELDS}}
     agent = dict(LEGACY_VALUES)
     agent.update({k: _section(k, v) if k in _SECTIONS else v for k, v in data["agent"].items()})
-    own = {k: v for k, v in data.items() if k not in ("agent", "option_critic")}
+    own = {k: v for k, v in data.items() if k not in ("agent", "option_critic", "physics")}
     oc = OptionCriticConfig(**_plain(data["option_critic"])) if "option_critic" in data else OptionCriticConfig()
-    return ExperimentConfig(**own, agent=LDSCConfig(**agent), option_critic=oc)
+    physics = PhysicsConfig(**data["physics"]) if "physics" in data else LEGACY_PHYSICS
+    return ExperimentConfig(**own, physics=physics, agent=LDSCConfig(**agent), option_critic=oc)
 
 
 def _section(key: str, value: dict[str, Any]):

@@ -55,6 +55,6 @@ def with_schedule_budget(config: ExperimentConfig, spec: RunSpec) -> ExperimentC
     import envs_mjx
     if config.agent.schedule_steps is not None or not get_method(config.method).skill_chaining:
         return config
-    time_limit = envs_mjx.make(config.map, time_limit=config.time_limit).time_limit
+    time_limit = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics).time_limit
     budget = min(spec.episodes * time_limit, spec.max_steps)
     return dataclasses.replace(config, agent=dataclasses.replace(config.agent, schedule_steps=budget))

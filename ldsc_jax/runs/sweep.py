@@ -24,16 +24,16 @@ import jax
 import numpy as np
 
 import envs_mjx
-from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict
 from ldsc_jax.agents.ldsc import load_env_tree
 from ldsc_jax.agents.methods import get_method
-from ldsc_jax.checkpoint import RUN_FORMAT
+from ldsc_jax.checkpoint import RUN_FORMAT, FormatError, check_format
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
-from ldsc_jax.runs.restore import check_checkpoint, check_init_from
+from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
@@ -186,9 +186,28 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
         spec = run_spec(sweep, map_name)
         config = with_schedule_budget(run_config(sweep, map_name, method), spec)
         tasks = len(load_env_tree(envs_mjx.make(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
-        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), tasks], sort_keys=True, default=str)
+        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), dataclasses.asdict(config.physics),
+                          tasks], sort_keys=True, default=str)
         groups.setdefault(key, []).append(i)
     return list(groups.values())
+
+
+def started_grid_configs(grid_dir: Path) -> dict[str, ExperimentConfig]:
+    """{"MAP/LABEL": config} of the grid started in `grid_dir` (none if it was not), so that a
+    resumed grid keeps the settings it was started with whatever defaults changed since."""
+    path = grid_dir / "config.json"
+    if not path.exists():
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        check_format(saved.get("format"), str(path))
+        # keyed by map/label, the cell folder's last two parts (the sweep folder may have moved)
+        return {Path(cell["run_dir"]).parent.name + "/" + Path(cell["run_dir"]).name: config_from_dict(cell["config"])
+                for cell in saved["grid"]}
+    except FormatError as err:
+        raise BadInput(str(err)) from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise BadInput(f"{path}: cannot read the grid's settings ({err}); start the sweep over in another --out") from None
 
 
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
@@ -205,8 +224,9 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
             summaries.update({i: json.loads((d / "summary.json").read_text()) for i, d in zip(group, dirs)})
             continue
         grid_dir = out / ("grid" if k == 0 else f"grid{k}")
-        members = [Cell(run_config(sweep, cells[i][0], cells[i][1]), d, f"{Path(cells[i][0]).stem}/{cells[i][2]}")
-                   for i, d in zip(group, dirs)]
+        started = started_grid_configs(grid_dir)
+        members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, cells[i][0], cells[i][1]), d,
+                        f"{Path(cells[i][0]).stem}/{cells[i][2]}") for i, d in zip(group, dirs)]
         done = run_grid(members, run_spec(sweep, cells[group[0]][0]), grid_dir,
                         resume=resume and (grid_dir / "config.json").exists(), progress=progress, devices=devices)
         summaries.update(zip(group, done))
@@ -218,8 +238,11 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
         if (run_dir / "summary.json").exists():
             summaries[i] = json.loads((run_dir / "summary.json").read_text())
             continue
-        pending.append((i, (run_config(sweep, map_name, method), run_spec(sweep, map_name, init_from), run_dir,
-                            (run_dir / "config.json").exists(), f"{Path(map_name).stem}/{label}", devices)))
+        started = (run_dir / "config.json").exists()
+        # A started run resumes with the settings it was started with, whatever defaults changed since.
+        config = load_run_config(run_dir)[0] if started else run_config(sweep, map_name, method)
+        pending.append((i, (config, run_spec(sweep, map_name, init_from), run_dir, started,
+                            f"{Path(map_name).stem}/{label}", devices)))
     jobs = min(jobs or default_jobs(len(pending)), max(len(pending), 1))
     if jobs <= 1:
         for i, (config, spec, run_dir, resuming, desc, devs) in pending:

@@ -22,7 +22,7 @@ def validate_config(config: ExperimentConfig) -> None:
     ValueErrors naming the file and field)."""
     get_method(config.method)
     check_numbers(config)
-    env = envs_mjx.make(config.map, time_limit=config.time_limit)
+    env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics)
     if get_method(config.method).uses_tree:
         load_env_tree(env, config.tree)
 
