@@ -262,22 +262,28 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
 
     cells = [apply_overrides(ExperimentConfig(method=m, map=mp), overrides) for mp in maps for m in methods]
     grid = GridTrainer(cells, seeds, chunk_steps=steps)
-    rows = [dict(program="grid", cells=len(cells), elements=grid.n_seeds, **_chunk_timing(grid))]
+    rows = []
+
+    def report(row):
+        row.update(steps=steps, device=_device_name(), seed_steps_per_s=row["elements"] / row["ms_per_step"] * 1e3)
+        print(f"{row['program']:>26}: {row['elements']:>4} elements | {row['ms_per_step']:8.2f} ms/step | "
+              f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s | "
+              f"{row['hlo_ops']:>7,} HLO ops", flush=True)      # as it comes: a long run cut short keeps its rows
+        rows.append(row)
+
+    print(f"grid padding: {grid.padding}", flush=True)
+    report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding), **_chunk_timing(grid)))
+    del grid
     for c in cells:
-        rows.append(dict(program=f"{c.map}/{c.method}", cells=1, elements=seeds,
-                         **_chunk_timing(make_train(c, seeds, chunk_steps=steps))))
+        report(dict(program=f"{c.map}/{c.method}", cells=1, elements=seeds,
+                    **_chunk_timing(make_train(c, seeds, chunk_steps=steps))))
     alone = rows[1:]
-    total = dict(program="cells one after another", cells=len(cells), elements=grid.n_seeds,
+    total = dict(program="cells one after another", cells=len(cells), elements=len(cells) * seeds,
                  compile_s=sum(r["compile_s"] for r in alone), hlo_ops=sum(r["hlo_ops"] for r in alone),
                  ms_per_step=sum(r["ms_per_step"] for r in alone))
-    rows.append(total)
-    for r in rows:
-        r.update(steps=steps, device=_device_name(), seed_steps_per_s=r["elements"] / r["ms_per_step"] * 1e3)
-        print(f"{r['program']:>26}: {r['elements']:>4} elements | {r['ms_per_step']:8.2f} ms/step | "
-              f"{r['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {r['compile_s']:6.1f} s | "
-              f"{r['hlo_ops']:>7,} HLO ops", flush=True)
+    report(total)
     print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
-          f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x (padding {grid.padding})", flush=True)
+          f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x", flush=True)
     return rows
 
 
