@@ -155,10 +155,11 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         state, _ = trainer.train_chunk(state)
         jax.block_until_ready(state.env_steps)
         compile_s = time.perf_counter() - t0
+        hlo = trainer._chunk.lower(state, trainer.problems).compile().as_text()
         if hlo_dir:
             os.makedirs(hlo_dir, exist_ok=True)
             with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
-                f.write(trainer._chunk.lower(state, trainer.problems).compile().as_text())
+                f.write(hlo)
         # The compiled chunk alone: train_chunk also does the structural work some seed asked for
         # (classifier fits, new options), timed separately below.
         t0 = time.perf_counter()
@@ -187,6 +188,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
                    new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(trainer, state, seeds),
+                   **hlo_counts(hlo),
                    device_events_per_step=kernels)
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
@@ -195,6 +197,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
               f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
               + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
+              + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
               + (f" | {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} MiB "
                  "per seed-step (XLA estimate)" if row["flops_per_seed_step"] else ""), flush=True)
         for line, n in (kernels or {}).items():
@@ -243,7 +246,6 @@ def _chunk_timing(trainer, repeats: int = 2) -> dict:
     t0 = time.perf_counter()
     compiled = trainer._chunk.lower(state, trainer.problems).compile()
     compile_s = time.perf_counter() - t0
-    ops = sum(1 for line in compiled.as_text().splitlines() if " = " in line)
     state, _ = compiled(state, trainer.problems)          # warm up (and leave the all-zero first chunk)
     best = float("inf")
     for _ in range(repeats):
@@ -251,7 +253,15 @@ def _chunk_timing(trainer, repeats: int = 2) -> dict:
         state, _ = compiled(state, trainer.problems)
         jax.block_until_ready(state.env_steps)
         best = min(best, time.perf_counter() - t0)
-    return dict(compile_s=compile_s, hlo_ops=ops, ms_per_step=best / trainer.chunk_steps * 1e3)
+    return dict(compile_s=compile_s, **hlo_counts(compiled.as_text()), ms_per_step=best / trainer.chunk_steps * 1e3)
+
+
+def hlo_counts(text: str) -> dict:
+    """Instructions of a compiled program's HLO (in every computation, fused ones included) and
+    its fusions (each a kernel on a GPU; a loop over elements on the CPU)."""
+    lines = text.splitlines()
+    return dict(hlo_ops=sum(1 for line in lines if " = " in line),
+                fusions=sum(1 for line in lines if " = " in line and " fusion(" in line))
 
 
 def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
@@ -268,7 +278,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         row.update(steps=steps, device=_device_name(), seed_steps_per_s=row["elements"] / row["ms_per_step"] * 1e3)
         print(f"{row['program']:>26}: {row['elements']:>4} elements | {row['ms_per_step']:8.2f} ms/step | "
               f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s | "
-              f"{row['hlo_ops']:>7,} HLO ops", flush=True)      # as it comes: a long run cut short keeps its rows
+              f"{row['hlo_ops']:>7,} HLO ops, {row['fusions']:>6,} fusions", flush=True)      # as it comes: a long run cut short keeps its rows
         rows.append(row)
 
     print(f"grid padding: {grid.padding}", flush=True)
@@ -280,6 +290,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
     alone = rows[1:]
     total = dict(program="cells one after another", cells=len(cells), elements=len(cells) * seeds,
                  compile_s=sum(r["compile_s"] for r in alone), hlo_ops=sum(r["hlo_ops"] for r in alone),
+                 fusions=sum(r["fusions"] for r in alone),
                  ms_per_step=sum(r["ms_per_step"] for r in alone))
     report(total)
     print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
