@@ -57,9 +57,9 @@ class LDSCConfig:
                                      # (DSC: one per such transition; capped here; 0: none)
     global_noise_every_step: bool = True  # the subgoal's global noise scale decays on every step of any of its
                                      # options (DSC's execute_option_in_mdp); False: only while it acts
-    global_actor_waits: bool = False  # a global option's actor takes no step before its subgoal is first reached
-                                     # (its critic learns from the start; DSC: both do)
-    global_actor_wait_hits: int = 1  # with global_actor_waits: goal-option hits before the actor steps (gestation: all;
+    global_actor_waits: bool = True  # a global option's actor takes no step before its subgoal is first chosen
+                                     # (its critic learns from the start; DSC: both do; docs/RESULTS.md, session 11)
+    global_actor_wait_hits: int = 0  # with global_actor_waits: goal-option hits before the actor steps (gestation: all;
                                      # 0: until its subgoal is first chosen)
     # Several tasks (instructions) in one tree file: which task each episode trains on.
     task_schedule: str = "uniform"   # "uniform" draw, "round_robin" by episode, "curriculum" (file order, see below)
@@ -160,7 +160,10 @@ EXPERIMENT_FIELDS = tuple(f.name for f in dataclasses.fields(ExperimentConfig) i
 
 # Fields added after run format 2 began, with the values that reproduce the runs written before
 # them (a saved config lacking a field resumes as it was trained).
-LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0}
+LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0,
+                 "global_actor_waits": False, "global_actor_wait_hits": 1}
+# The same for the fields of a section (e.g. `ddpg`).
+LEGACY_SECTION_VALUES = {"ddpg": {"preact_l2": 0.0}}
 # The physics of runs saved before config.json held it.
 LEGACY_PHYSICS = PhysicsConfig(timestep=0.01, frame_skip=10, solver="Newton", integrator="Euler",
                                solver_iterations=4, ls_iterations=4)
@@ -194,7 +197,8 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
 
 def _section(key: str, value: dict[str, Any]):
     removed = REMOVED_FIELDS.get(key, ())
-    return _SECTIONS[key](**{k: v for k, v in _plain(value).items() if k not in removed})
+    fields = {**LEGACY_SECTION_VALUES.get(key, {}), **_plain(value)}
+    return _SECTIONS[key](**{k: v for k, v in fields.items() if k not in removed})
 
 
 def _plain(value: dict[str, Any]) -> dict[str, Any]:

@@ -60,7 +60,7 @@ class SweepConfig:
     maps: tuple[str, ...] = ("far_key",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
     seeds: int = 5                       # per run, vmapped
-    episodes: int = 140                  # per seed; a run ends when its slowest seed has them
+    episodes: int = 200                  # per seed; a run ends when its slowest seed has them
     episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
     max_steps: int = 2_000_000           # env steps per seed at most
     chunk_steps: int = 500               # env steps per compiled chunk
