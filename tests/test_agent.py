@@ -176,11 +176,13 @@ def tiny_agent():
 
 def test_global_actor_waits_for_its_subgoal_then_steps(tiny_agent):
     agent, state = tiny_agent
-    waits = LDSC(dataclasses.replace(agent.config, global_actor_waits=True), agent.env, agent.tree)
+    dsc_like = LDSC(dataclasses.replace(agent.config, global_actor_waits=False), agent.env, agent.tree)
+    waits = LDSC(dataclasses.replace(agent.config, global_actor_waits=True, global_actor_wait_hits=1),
+                 agent.env, agent.tree)
     table = state.options.replace(hits=jnp.zeros_like(state.options.hits),
                                   trained=state.options.trained.at[:, 1:].set(False))
     g, o0, o1 = jnp.int32(0), jnp.int32(0), jnp.int32(1)
-    assert bool(agent._actor_may_step(table, g, o0))                       # off (DSC): always
+    assert bool(dsc_like._actor_may_step(table, g, o0))                    # off (DSC): always
     assert not bool(waits._actor_may_step(table, g, o0))                   # not reached yet: critic only
     assert bool(waits._actor_may_step(table, g, o1))                       # learned options never wait
     assert bool(waits._actor_may_step(table.replace(hits=table.hits.at[0, 1].set(1)), g, o0))
