@@ -11,7 +11,7 @@ from ldsc_jax import replay
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.types import SMDPTransition, Transition
 
-SMALL_DDPG = ddpg.DDPGConfig(hidden=(8, 8))
+SMALL_DDPG = ddpg.DDPGConfig(hidden=(8, 8), preact_l2=0.0)   # the plain DDPG losses (the penalty: its own test)
 SMALL_DQN = dqn.DQNConfig(hidden=(8,))
 
 # Eager updates dispatch op by op (slow on small CPUs); compile once per config and shape.
