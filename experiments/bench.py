@@ -155,7 +155,8 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         state, _ = trainer.train_chunk(state)
         jax.block_until_ready(state.env_steps)
         compile_s = time.perf_counter() - t0
-        hlo = trainer._chunk.lower(state, trainer.problems).compile().as_text()
+        compiled = trainer._chunk.lower(state, trainer.problems).compile()
+        hlo = compiled.as_text()
         if hlo_dir:
             os.makedirs(hlo_dir, exist_ok=True)
             with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
@@ -187,7 +188,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
-                   new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(trainer, state, seeds),
+                   new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
                    **hlo_counts(hlo),
                    device_events_per_step=kernels)
         rows.append(row)
@@ -206,17 +207,16 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
     return rows
 
 
-def _cost_per_seed_step(trainer, state, seeds: int) -> dict:
+def _cost_per_seed_step(compiled, seeds: int) -> dict:
     """XLA's estimate of the FLOPs and bytes accessed of one step of the compiled chunk, per seed
     (a roofline's inputs). XLA's cost model counts a loop's body once: the chunk's scan body is
     one env step, and the physics substeps and solver iterations inside it are counted once each
     (an undercount of the physics, a small share of the FLOPs)."""
     try:
-        cost = trainer._chunk.lower(state, trainer.problems).compile().cost_analysis()
+        cost = compiled.cost_analysis()
         cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-        per = seeds
-        return dict(flops_per_seed_step=cost.get("flops", 0.0) / per,
-                    bytes_per_seed_step=cost.get("bytes accessed", 0.0) / per)
+        return dict(flops_per_seed_step=cost.get("flops", 0.0) / seeds,
+                    bytes_per_seed_step=cost.get("bytes accessed", 0.0) / seeds)
     except Exception as err:         # not every backend reports costs
         return dict(flops_per_seed_step=None, bytes_per_seed_step=None, cost_error=repr(err)[:200])
 
