@@ -26,9 +26,8 @@ from typing import Sequence
 
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.checkpoint import FormatError, check_format
 from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
-from ldsc_jax.runs.sweep import PRESETS, SweepConfig, sweep_from_dict, sweep_run, validate
+from ldsc_jax.runs.sweep import PRESETS, SweepConfig, load_sweep_config, sweep_from_dict, sweep_run, validate
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -84,14 +83,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
-        try:
-            saved = json.loads((out / "sweep.json").read_text())
-            check_format(saved.pop("format", None), str(out / "sweep.json"))
-            sweep = sweep_from_dict(saved)
-        except FormatError as err:
-            raise BadInput(str(err)) from None
-        except (json.JSONDecodeError, TypeError, KeyError) as err:
-            raise BadInput(f"{out / 'sweep.json'}: cannot read the sweep's settings ({err})") from None
+        sweep = load_sweep_config(out)
         return sweep, out, True, not args.no_progress, devices, args.jobs
     if not is_fresh(out):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")

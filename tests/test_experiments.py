@@ -93,6 +93,12 @@ def test_runs_of_another_format_are_refused_with_exit_2(finished_sweep, tmp_path
     (sweep_dir / "sweep.json").write_text(json.dumps(s))
     assert sweep_mod.main(["--out", str(sweep_dir), "--resume", "--no-progress"]) == 2
     assert "format 1" in capsys.readouterr().err
+    damaged = json.dumps({**s, "format": 3, "episodes": "many", "colour": 1})
+    (sweep_dir / "sweep.json").write_text(damaged)
+    assert sweep_mod.main(["--out", str(sweep_dir), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "sweep.json: cannot read the sweep's settings" in err and "start the sweep over in another --out" in err
+    assert "Traceback" not in err and (sweep_dir / "sweep.json").read_text() == damaged
 
 
 def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_sweep, capsys):

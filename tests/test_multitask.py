@@ -21,7 +21,9 @@ from ldsc_jax.train import make_train
 DATA = Path(__file__).parent / "data"
 ROOM = str(DATA / "two_task_room.toml")
 TREE = str(DATA / "two_task_room_tree.json")
-CHUNKS, CHUNK = 20, 500
+# 15,000 steps: at 10,000 the key-then-goal task was still failing on one seed of two
+# (1 of 8 seed-task pairs below 0.7 over 8 seeds); at 15,000 all 16 end at 0.8 or more.
+CHUNKS, CHUNK = 30, 500
 
 
 def two_task_config(**kw) -> ExperimentConfig:
@@ -33,7 +35,7 @@ def two_task_config(**kw) -> ExperimentConfig:
 
 @pytest.fixture(scope="module")
 def two_task_run(tmp_path_factory):
-    """2 seeds, both tasks drawn uniformly, 20 chunks of 500 steps; every step's (task, subgoal,
+    """2 seeds, both tasks drawn uniformly, 30 chunks of 500 steps; every step's (task, subgoal,
     option) is kept, and the final state is saved as a run's checkpoint for the transfer tests."""
     config = two_task_config()
     trainer = make_train(config, n_seeds=2, chunk_steps=CHUNK)

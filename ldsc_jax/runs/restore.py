@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Callable, TypeVar
 
 from ldsc_jax.agents.config import ExperimentConfig, config_from_dict
 from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, damaged_message,
@@ -13,6 +14,8 @@ from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatErro
 from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.train import Trainer, make_train
 from ldsc_jax.transfer import TransferError, check_transfer, graft_options
+
+T = TypeVar("T")
 
 
 def checkpoint_dir(path: Path) -> Path:
@@ -32,18 +35,25 @@ def check_checkpoint(path: Path, flag: str) -> None:
                        "interrupted run (it holds checkpoints/)")
 
 
-def load_run_config(out: Path) -> tuple[ExperimentConfig, RunSpec]:
-    """(config, spec) of the run in `out` from its config.json, or BadInput (unreadable, another
-    format, unknown fields)."""
+def read_saved(path: Path, what: str, parse: Callable[[dict], T],
+               fix: str = "start a new run in another --out") -> T:
+    """`parse` of the versioned JSON file `path` (a run's or grid's config.json, a sweep.json),
+    or BadInput naming the file, what it should hold and the fix (unreadable, another format,
+    unknown or missing fields)."""
     try:
-        saved = json.loads((out / "config.json").read_text())
-        check_format(saved.get("format"), str(out / "config.json"))
-        return config_from_dict(saved["config"]), RunSpec(**saved["run"])
+        saved = json.loads(path.read_text())
+        check_format(saved.get("format"), str(path))
+        return parse(saved)
     except FormatError as err:
         raise BadInput(str(err)) from None
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise BadInput(f"{out / 'config.json'}: cannot read the run's settings ({err}); "
-                       "start a new run in another --out") from None
+    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
+        raise BadInput(f"{path}: cannot read {what} ({err}); {fix}") from None
+
+
+def load_run_config(out: Path) -> tuple[ExperimentConfig, RunSpec]:
+    """(config, spec) of the run in `out` from its config.json, or BadInput."""
+    return read_saved(out / "config.json", "the run's settings",
+                      lambda saved: (config_from_dict(saved["config"]), RunSpec(**saved["run"])))
 
 
 def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:

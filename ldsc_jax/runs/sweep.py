@@ -27,13 +27,13 @@ import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict
 from ldsc_jax.agents.ldsc import load_env_tree
 from ldsc_jax.agents.methods import get_method
-from ldsc_jax.checkpoint import RUN_FORMAT, FormatError, check_format
+from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
-from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config
+from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
@@ -192,22 +192,23 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
     return list(groups.values())
 
 
+def load_sweep_config(out: Path) -> SweepConfig:
+    """The settings of the sweep started in `out` (its sweep.json), or BadInput."""
+    return read_saved(out / "sweep.json", "the sweep's settings",
+                      lambda saved: sweep_from_dict({k: v for k, v in saved.items() if k != "format"}),
+                      fix="start the sweep over in another --out")
+
+
 def started_grid_configs(grid_dir: Path) -> dict[str, ExperimentConfig]:
     """{"MAP/LABEL": config} of the grid started in `grid_dir` (none if it was not), so that a
     resumed grid keeps the settings it was started with whatever defaults changed since."""
-    path = grid_dir / "config.json"
-    if not path.exists():
+    if not (grid_dir / "config.json").exists():
         return {}
-    try:
-        saved = json.loads(path.read_text())
-        check_format(saved.get("format"), str(path))
-        # keyed by map/label, the cell folder's last two parts (the sweep folder may have moved)
-        return {Path(cell["run_dir"]).parent.name + "/" + Path(cell["run_dir"]).name: config_from_dict(cell["config"])
-                for cell in saved["grid"]}
-    except FormatError as err:
-        raise BadInput(str(err)) from None
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise BadInput(f"{path}: cannot read the grid's settings ({err}); start the sweep over in another --out") from None
+    # keyed by map/label, the cell folder's last two parts (the sweep folder may have moved)
+    return read_saved(grid_dir / "config.json", "the grid's settings",
+                      lambda saved: {Path(c["run_dir"]).parent.name + "/" + Path(c["run_dir"]).name:
+                                     config_from_dict(c["config"]) for c in saved["grid"]},
+                      fix="start the sweep over in another --out")
 
 
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
