@@ -5,13 +5,16 @@
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
     python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
+    python -m experiments.bench grid ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
 DDPG steps, done between chunks).
 
 `grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
-own program with the same seeds, side by side: ms per env step, compile time, HLO ops.
+own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
+`--variant` times the grid again with other settings, `--profile` summarises a device trace of
+the grid's chunk (events per stream and the kernels that take the most device time per step).
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -168,13 +171,13 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         jax.block_until_ready(state.env_steps)
         dt = time.perf_counter() - t0
         state = trainer.structural(state)
-        kernels = None
+        trace = None
         if profile_dir:
             trace_dir = os.path.join(profile_dir, f"{method}_{seeds}")
             with jax.profiler.trace(trace_dir):
                 state, _ = trainer._chunk(state, trainer.problems)
                 jax.block_until_ready(state.env_steps)
-            kernels = device_events_per_step(trace_dir, steps)
+            trace = device_trace_summary(trace_dir, steps)
         new_option_ms = None
         if trainer._fill is not None and trainer.agent.O > 1:
             # The structural work of one new option (its data and first DDPG steps), one seed's.
@@ -190,7 +193,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
                    new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
                    **hlo_counts(hlo),
-                   device_events_per_step=kernels)
+                   device_events_per_step=trace and trace["events_per_step"], trace=trace)
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
         print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
@@ -201,8 +204,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
               + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
               + (f" | {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} MiB "
                  "per seed-step (XLA estimate)" if row["flops_per_seed_step"] else ""), flush=True)
-        for line, n in (kernels or {}).items():
-            print(f"    {n:10.1f} events/step  {line}", flush=True)
+        print_trace_summary(trace)
         del state
     return rows
 
@@ -224,24 +226,54 @@ def _cost_per_seed_step(compiled, seeds: int) -> dict:
 def device_events_per_step(trace_dir: str, steps: int) -> dict | None:
     """Events per env step on each device plane of a jax.profiler trace (on a GPU: kernels and
     memcpys per line, e.g. the stream lines), or None when the trace has no device plane (CPU)."""
+    summary = device_trace_summary(trace_dir, steps)
+    return summary and summary["events_per_step"]
+
+
+def device_trace_summary(trace_dir: str, steps: int, top: int = 25) -> dict | None:
+    """Per env step, from the device planes of a jax.profiler trace: events per line, device time
+    per line, and the `top` kernel names by device time (digits folded, so that the copies of one
+    fusion count together) with their count. None when the trace has no device plane (CPU)."""
+    import collections
     import glob
+    import re
     from jax.profiler import ProfileData
     files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True))
     if not files:
         return None
-    counts = {}
+    events, busy = {}, {}
+    by_name = collections.defaultdict(lambda: [0, 0.0])
     for plane in ProfileData.from_file(files[-1]).planes:
         if not plane.name.startswith("/device:"):
             continue
         for line in plane.lines:
-            n = sum(1 for _ in line.events)
+            n, t = 0, 0.0
+            for e in line.events:
+                n += 1
+                t += e.duration_ns
+                entry = by_name[re.sub(r"[._]?\d+", "#", e.name)[:80]]
+                entry[0] += 1
+                entry[1] += e.duration_ns
             if n:
-                counts[f"{plane.name} | {line.name}"] = n / steps
-    return counts or None
+                key = f"{plane.name} | {line.name}"
+                events[key], busy[key] = n / steps, t / steps / 1e3
+    if not events:
+        return None
+    ranked = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
+    return dict(events_per_step=events, device_us_per_step=busy,
+                top_kernels=[dict(name=k, per_step=c / steps, us_per_step=t / steps / 1e3) for k, (c, t) in ranked])
 
 
-def _chunk_timing(trainer, repeats: int = 2) -> dict:
-    """Compile seconds, the compiled chunk's HLO instruction count, and its best ms per env step."""
+def print_trace_summary(summary: dict | None) -> None:
+    for line, n in (summary or {}).get("events_per_step", {}).items():
+        print(f"    {n:10.1f} events/step {summary['device_us_per_step'][line]:10.1f} us/step  {line}", flush=True)
+    for k in (summary or {}).get("top_kernels", []):
+        print(f"        {k['per_step']:8.1f} x/step {k['us_per_step']:9.1f} us/step  {k['name']}", flush=True)
+
+
+def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None) -> dict:
+    """Compile seconds, the compiled chunk's HLO instruction count, and its best ms per env step;
+    with `profile_dir`, also a summary of one more chunk's device trace (`device_trace_summary`)."""
     state = trainer.init(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
     compiled = trainer._chunk.lower(state, trainer.problems).compile()
@@ -253,7 +285,14 @@ def _chunk_timing(trainer, repeats: int = 2) -> dict:
         state, _ = compiled(state, trainer.problems)
         jax.block_until_ready(state.env_steps)
         best = min(best, time.perf_counter() - t0)
-    return dict(compile_s=compile_s, **hlo_counts(compiled.as_text()), ms_per_step=best / trainer.chunk_steps * 1e3)
+    trace = None
+    if profile_dir:
+        with jax.profiler.trace(profile_dir):
+            state, _ = compiled(state, trainer.problems)
+            jax.block_until_ready(state.env_steps)
+        trace = device_trace_summary(profile_dir, trainer.chunk_steps)
+    return dict(compile_s=compile_s, **hlo_counts(compiled.as_text()), ms_per_step=best / trainer.chunk_steps * 1e3,
+                trace=trace)
 
 
 def hlo_counts(text: str) -> dict:
@@ -265,8 +304,11 @@ def hlo_counts(text: str) -> dict:
 
 
 def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
-               overrides: Sequence[str] = ()) -> list[dict]:
-    """The grid of (map, method) cells as one program against each cell's own program, side by side."""
+               overrides: Sequence[str] = (), profile_dir: str | None = None,
+               cells_alone: int | None = None) -> list[dict]:
+    """The grid of (map, method) cells as one program against each cell's own program, side by side.
+    `profile_dir`: also a device-trace summary of the grid's chunk. `cells_alone`: time only the
+    first that many cells on their own (the sum of all is then estimated from their mean)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.train import GridTrainer, make_train
 
@@ -282,16 +324,22 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         rows.append(row)
 
     print(f"grid padding: {grid.padding}", flush=True)
-    report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding), **_chunk_timing(grid)))
+    report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
+                **_chunk_timing(grid, profile_dir=profile_dir)))
+    print_trace_summary(rows[0]["trace"])
     del grid
-    for c in cells:
+    for c in cells[:cells_alone]:
         report(dict(program=f"{c.map}/{c.method}", cells=1, elements=seeds,
                     **_chunk_timing(make_train(c, seeds, chunk_steps=steps))))
     alone = rows[1:]
-    total = dict(program="cells one after another", cells=len(cells), elements=len(cells) * seeds,
-                 compile_s=sum(r["compile_s"] for r in alone), hlo_ops=sum(r["hlo_ops"] for r in alone),
-                 fusions=sum(r["fusions"] for r in alone),
-                 ms_per_step=sum(r["ms_per_step"] for r in alone))
+    if not alone:
+        return rows
+    scale = len(cells) / len(alone)          # 1 unless only some cells were timed (then an estimate)
+    total = dict(program="cells one after another" + (" (estimate)" if scale != 1 else ""), cells=len(cells),
+                 elements=len(cells) * seeds, cells_timed=len(alone),
+                 compile_s=scale * sum(r["compile_s"] for r in alone), hlo_ops=round(scale * sum(r["hlo_ops"] for r in alone)),
+                 fusions=round(scale * sum(r["fusions"] for r in alone)),
+                 ms_per_step=scale * sum(r["ms_per_step"] for r in alone))
     report(total)
     print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x", flush=True)
@@ -332,6 +380,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_grid.add_argument("--seeds", type=int, default=4, help="seeds per cell (default 4)")
     p_grid.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
     p_grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_grid.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
+                        help="also time the grid with these overrides, side by side (repeatable)")
+    p_grid.add_argument("--cells-alone", type=int, default=None, metavar="N",
+                        help="time only the first N cells on their own (default all; 0: the grid alone)")
+    p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one grid chunk")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     if args.what == "train":
@@ -423,19 +476,34 @@ def _main_grid(args) -> int:
     from ldsc_jax.runs import BadInput, validate_config
     maps, methods = [m for m in args.maps.split(",") if m], [m for m in args.methods.split(",") if m]
     try:
-        if not maps or not methods or args.seeds < 1 or args.steps < 1:
-            raise ValueError("--maps and --methods need entries; --seeds and --steps positive integers")
+        if not maps or not methods or args.seeds < 1 or args.steps < 1 or (args.cells_alone or 0) < 0:
+            raise ValueError("--maps and --methods need entries; --seeds and --steps positive integers, "
+                             "--cells-alone a non-negative one")
+        variants = [("base", [])] + [_variant(v) for v in args.variant]
         for method in methods:
             if not get_method(method).skill_chaining:
                 raise ValueError(f"--methods: {method} has its own agent and program; a grid takes ldsc, dsc, ddpg")
             for map_name in maps:
-                validate_config(apply_overrides(ExperimentConfig(method=method, map=map_name), args.set))
+                for _, sets in variants:
+                    validate_config(apply_overrides(ExperimentConfig(method=method, map=map_name), [*args.set, *sets]))
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     announce_backend()
     print(f"host {_host()}")
-    rows = bench_grid(maps, methods, args.seeds, args.steps, args.set)
+    rows = []
+    for i, (name, sets) in enumerate(variants):
+        if len(variants) > 1:
+            print(f"{name}: {';'.join(sets) or 'defaults'}", flush=True)
+        profile = args.profile and os.path.join(args.profile, name)
+        rows += [dict(variant=name, overrides=sets, **r) for r in
+                 bench_grid(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
+                            args.cells_alone if i == 0 else 0)]
+    grids = [r for r in rows if r["program"] == "grid"]
+    for r in grids[1:] if len(grids) > 1 else []:
+        r["time_vs_base"] = r["ms_per_step"] / grids[0]["ms_per_step"]
+        print(f"  grid {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "
+              f"{';'.join(r['overrides'])}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
