@@ -4,6 +4,7 @@
 # defaults and a side-by-side baseline in the same process.
 #   bash scripts/gpu_issue14.sh grid    # the paper grid (4 maps x ldsc/dsc/ddpg x 8 seeds = 96) vs its cells
 #   bash scripts/gpu_issue14.sh gridprof  # the paper grid with a device-trace summary, beside one solver iteration
+#   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
 #   bash scripts/gpu_issue14.sh train   # full step at 96 seeds: today's physics vs the 12-17 physics, kernels/step
 #   bash scripts/gpu_issue14.sh env     # bare env stepping at batch 64 and 1,024 for four physics settings
 #   bash scripts/gpu_issue14.sh wide    # full step at 256 and 512 seeds (best throughput), with a profile
@@ -30,6 +31,8 @@ case $stage in
            --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
   wide)  run train --map point_maze --method ldsc --seeds 256,512 --steps 50 --profile /tmp/prof \
            --json $OUT/train_wide.json ;;
+  session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
+           CELLS=${CELLS:-3} bash $0 gridprof 300; bash $0 wide 170; bash $0 env 100 ;;
   *) echo "unknown stage $stage"; exit 2 ;;
 esac
 ls -la $OUT
