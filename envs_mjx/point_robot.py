@@ -16,11 +16,17 @@ full-speed hit overlaps the soft contact by at most about 0.2 (0.01 s x 10 subst
 4/4, the settings of runs before 2026-12-17: 0.1, at twice the cost). Contacts are frictionless
 (condim 1): the robot slides along walls. Features the model does not have (joint limits,
 equality constraints, springs, joint damping, friction loss, sensors) are switched off.
-Only robot-wall pairs collide.
+Only robot-wall pairs collide. The mass matrix is factorised the sparse way (MuJoCo's
+`jacobian="sparse"`): the same numbers as the dense Cholesky for this 3-dof chain, in plain
+array operations, where MJX's dense path calls a Cholesky and 8 triangular solves per substep
+(library calls on a GPU; runs before 2026-12-17 used it). The solver's iterations run as a
+scan of fixed length that stops as MJX's loop does (`envs_mjx.solver_loop`), not as MJX's
+while loop, whose condition a GPU evaluates on the host, once per iteration.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import jax
@@ -31,6 +37,7 @@ from flax import struct
 from envs_mjx.quiet_mjx import mjx
 
 from envs_mjx.layout import COLORS, MapSpec
+from envs_mjx.solver_loop import fixed_solver_iterations
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,12 +57,20 @@ class PhysicsConfig:
     ls_iterations: int = 4
     solver: str = "CG"           # MJX constraint solver: "CG" or "Newton"
     integrator: str = "Euler"    # "Euler" or "implicitfast" (velocity actuators integrated implicitly)
+    jacobian: str = "sparse"     # MuJoCo's mass-matrix factorisation: "sparse" (elementwise; the same numbers
+                                 # here) or "dense" (MJX: a Cholesky and triangular solves, library calls on a GPU)
+    solver_loop: str = "scan"    # MJX's solver iterations: "scan" (a fixed count, stopping as MJX does by
+                                 # masking) or "while" (MJX's own loop: a host round trip per iteration on a GPU)
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"physics.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"physics.integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
+        if self.jacobian not in JACOBIANS:
+            raise ValueError(f"physics.jacobian must be one of {', '.join(JACOBIANS)}, got {self.jacobian!r}")
+        if self.solver_loop not in SOLVER_LOOPS:
+            raise ValueError(f"physics.solver_loop must be one of {', '.join(SOLVER_LOOPS)}, got {self.solver_loop!r}")
         for name in ("frame_skip", "solver_iterations", "ls_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -66,6 +81,8 @@ class PhysicsConfig:
 
 SOLVERS = ("Newton", "CG")
 INTEGRATORS = ("Euler", "implicitfast")
+JACOBIANS = ("sparse", "dense")
+SOLVER_LOOPS = ("scan", "while")
 
 
 GEOMETRY = ("geom_pos", "geom_size", "geom_aabb", "geom_rbound")   # the model leaves that differ between maps
@@ -141,7 +158,7 @@ def build_mjcf(spec: MapSpec, physics: PhysicsConfig = PhysicsConfig(), walls: i
     p = physics
     model_name = spec.name if walls is None else "maze"
     return f"""<mujoco model="{model_name}">
-  <option timestep="{p.timestep:g}" integrator="{p.integrator}" solver="{p.solver}" gravity="0 0 0"
+  <option timestep="{p.timestep:g}" integrator="{p.integrator}" solver="{p.solver}" gravity="0 0 0" jacobian="{p.jacobian}"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}">
     <flag eulerdamp="disable" frictionloss="disable" limit="disable" equality="disable" spring="disable"
           damper="disable" filterparent="disable" sensor="disable"/>
@@ -288,9 +305,12 @@ class PointMazeEnv:
 
     def physics_step(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
         """Advance the physics by one env step (frame_skip substeps)."""
+        p = self.physics
+
         def substep(d, _):
-            d = d.replace(ctrl=actuator_controls(d.qpos, action, self.physics))
-            return mjx.step(self.mjx_model, d), None
+            d = d.replace(ctrl=actuator_controls(d.qpos, action, p))
+            with fixed_solver_iterations(p.solver_iterations) if p.solver_loop == "scan" else contextlib.nullcontext():
+                return mjx.step(self.mjx_model, d), None
         data, _ = jax.lax.scan(substep, data, None, length=self.physics.frame_skip)
         return data
 

@@ -166,7 +166,9 @@ LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0,
 LEGACY_SECTION_VALUES = {"ddpg": {"preact_l2": 0.0}}
 # The physics of runs saved before config.json held it.
 LEGACY_PHYSICS = PhysicsConfig(timestep=0.01, frame_skip=10, solver="Newton", integrator="Euler",
-                               solver_iterations=4, ls_iterations=4)
+                               solver_iterations=4, ls_iterations=4, jacobian="dense", solver_loop="while")
+# Physics fields that runs saved before they existed ran with.
+LEGACY_PHYSICS_VALUES = {"jacobian": "dense", "solver_loop": "while"}
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
 _SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
@@ -191,7 +193,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     agent.update({k: _section(k, v) if k in _SECTIONS else v for k, v in data["agent"].items()})
     own = {k: v for k, v in data.items() if k not in ("agent", "option_critic", "physics")}
     oc = OptionCriticConfig(**_plain(data["option_critic"])) if "option_critic" in data else OptionCriticConfig()
-    physics = PhysicsConfig(**data["physics"]) if "physics" in data else LEGACY_PHYSICS
+    physics = PhysicsConfig(**{**LEGACY_PHYSICS_VALUES, **data["physics"]}) if "physics" in data else LEGACY_PHYSICS
     return ExperimentConfig(**own, physics=physics, agent=LDSCConfig(**agent), option_critic=oc)
 
 
