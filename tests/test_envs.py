@@ -75,6 +75,47 @@ def test_mjx_matches_mujoco_c_with_wall_contacts():
     np.testing.assert_allclose(np.array(mjx_q), c_q, atol=2e-3)
 
 
+def _contact_rollout(physics):
+    """qpos after each env step of a drive into the end wall and along the corridor, stepped by MJX."""
+    env = get_env("point_maze", physics=physics)
+    actions = jnp.asarray([[1.0, 0.0]] * 14 + [[0.6, 0.5]] * 6 + [[1.0, -0.2]] * 10, jnp.float32)
+
+    def body(s, a):
+        s = env.step(s, a)
+        return s, s.data.qpos
+    return np.asarray(jax.jit(lambda s: jax.lax.scan(body, s, actions)[1])(env.reset(jax.random.PRNGKey(3))))
+
+
+def test_solver_loop_as_a_scan_and_the_sparse_factorisation_change_no_physics():
+    from envs_mjx.point_robot import PhysicsConfig
+    today = _contact_rollout(PhysicsConfig())
+    assert today[:14, 0].max() > 9.4                                     # the wall was hit
+    # MJX's own while loop: bitwise the same iterations.
+    np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(solver_loop="while")), today)
+    # The dense Cholesky of the 12-17 settings: the same up to float rounding.
+    np.testing.assert_allclose(_contact_rollout(PhysicsConfig(jacobian="dense", solver_loop="while")), today,
+                               atol=1e-5)
+
+
+def test_bounded_while_stops_where_the_while_loop_stops():
+    from envs_mjx.solver_loop import bounded_while
+    cond = lambda v: (v[0] < 5) & (v[1] < 100.0)
+    body = lambda v: (v[0] + 1, v[1] * 3.0)
+    for start in (1.0, 20.0, 200.0):             # stops on the count, on the value, or never starts
+        expected = jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.float32(start)))
+        got = jax.jit(lambda x: bounded_while(cond, body, (jnp.int32(0), x), 5))(jnp.float32(start))
+        assert [int(got[0]), float(got[1])] == [int(expected[0]), float(expected[1])]
+    assert [int(x) for x in bounded_while(cond, body, (jnp.int32(0), jnp.float32(1.0)), 5)] == [5, 243]
+
+
+def test_the_fixed_solver_loop_leaves_other_while_loops_alone():
+    from envs_mjx.solver_loop import fixed_solver_iterations
+    with fixed_solver_iterations(1):
+        n = jax.lax.while_loop(lambda i: i < 7, lambda i: i + 1, 0)
+    assert int(n) == 7
+    assert jax.lax.while_loop.__module__.startswith("jax")           # restored
+
+
 def _box_distance(xy, walls):
     c, h = walls[:, :2], walls[:, 2:]
     d = np.maximum(np.abs(xy[..., None, :] - c) - h, 0.0)

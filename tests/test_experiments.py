@@ -153,6 +153,11 @@ def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep
     old = config_io.config_to_dict(ExperimentConfig())
     del old["physics"]
     assert config_io.config_from_dict(old).physics == config_io.LEGACY_PHYSICS
+    # Physics saved before a setting existed reads back with what those runs ran with.
+    old = config_io.config_to_dict(ExperimentConfig())
+    del old["physics"]["jacobian"], old["physics"]["solver_loop"]
+    physics = config_io.config_from_dict(old).physics
+    assert (physics.jacobian, physics.solver_loop) == ("dense", "while")
 
 
 def _as_format_2(run_dir):
@@ -175,6 +180,8 @@ def _as_format_2(run_dir):
     (["--maps", "u_maze,e_maze", "--tree", "x.json"], "--tree applies to one map"),
     (["--set", "physics.solver=cg"], "physics.solver must be one of Newton, CG, got 'cg'"),
     (["--set", "physics.frame_skip=0"], "physics.frame_skip must be a positive integer"),
+    (["--set", "physics.jacobian=full"], "physics.jacobian must be one of sparse, dense, got 'full'"),
+    (["--set", "physics.solver_loop=for"], "physics.solver_loop must be one of scan, while, got 'for'"),
 ])
 def test_bad_sweep_values_exit_2_before_writing(tmp_path, capsys, argv, phrase):
     out = tmp_path / "never"
