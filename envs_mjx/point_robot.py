@@ -16,12 +16,11 @@ full-speed hit overlaps the soft contact by at most about 0.2 (0.01 s x 10 subst
 4/4, the settings of runs before 2026-12-17: 0.1, at twice the cost). Contacts are frictionless
 (condim 1): the robot slides along walls. Features the model does not have (joint limits,
 equality constraints, springs, joint damping, friction loss, sensors) are switched off.
-Only robot-wall pairs collide. The mass matrix is factorised the sparse way (MuJoCo's
-`jacobian="sparse"`): the same numbers as the dense Cholesky for this 3-dof chain, in plain
-array operations, where MJX's dense path calls a Cholesky and 8 triangular solves per substep
-(library calls on a GPU; runs before 2026-12-17 used it). The solver's iterations run as a
-scan of fixed length that stops as MJX's loop does (`envs_mjx.solver_loop`), not as MJX's
-while loop, whose condition a GPU evaluates on the host, once per iteration.
+Only robot-wall pairs collide. The solver's iterations run as a scan of fixed length that stops
+as MJX's loop does (`envs_mjx.solver_loop`; bitwise the same), not as MJX's while loop, whose
+condition a GPU evaluates on the host once per iteration. `physics.jacobian="sparse"` factorises
+the mass matrix without MJX's Cholesky and triangular solves (8 library calls per substep on a
+GPU); it equals the dense path to float rounding and is not the default until measured.
 """
 
 from __future__ import annotations
@@ -57,8 +56,8 @@ class PhysicsConfig:
     ls_iterations: int = 4
     solver: str = "CG"           # MJX constraint solver: "CG" or "Newton"
     integrator: str = "Euler"    # "Euler" or "implicitfast" (velocity actuators integrated implicitly)
-    jacobian: str = "sparse"     # MuJoCo's mass-matrix factorisation: "sparse" (elementwise; the same numbers
-                                 # here) or "dense" (MJX: a Cholesky and triangular solves, library calls on a GPU)
+    jacobian: str = "dense"      # MuJoCo's mass-matrix factorisation: "dense" (MJX: a Cholesky and triangular
+                                 # solves, library calls on a GPU) or "sparse" (plain array operations; equal to rounding)
     solver_loop: str = "scan"    # MJX's solver iterations: "scan" (a fixed count, stopping as MJX does by
                                  # masking) or "while" (MJX's own loop: a host round trip per iteration on a GPU)
 

@@ -90,11 +90,10 @@ def test_solver_loop_as_a_scan_and_the_sparse_factorisation_change_no_physics():
     from envs_mjx.point_robot import PhysicsConfig
     today = _contact_rollout(PhysicsConfig())
     assert today[:14, 0].max() > 9.4                                     # the wall was hit
-    # MJX's own while loop: bitwise the same iterations.
+    # MJX's own while loop (the 12-17 settings): bitwise the same iterations.
     np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(solver_loop="while")), today)
-    # The dense Cholesky of the 12-17 settings: the same up to float rounding.
-    np.testing.assert_allclose(_contact_rollout(PhysicsConfig(jacobian="dense", solver_loop="while")), today,
-                               atol=1e-5)
+    # The sparse factorisation: the same up to float rounding.
+    np.testing.assert_allclose(_contact_rollout(PhysicsConfig(jacobian="sparse")), today, atol=1e-5)
 
 
 def test_bounded_while_stops_where_the_while_loop_stops():

@@ -157,7 +157,7 @@ def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep
     old = config_io.config_to_dict(ExperimentConfig())
     del old["physics"]["jacobian"], old["physics"]["solver_loop"]
     physics = config_io.config_from_dict(old).physics
-    assert (physics.jacobian, physics.solver_loop) == ("dense", "while")
+    assert physics.jacobian == "dense" and physics.solver_loop == "while" != ExperimentConfig().physics.solver_loop
 
 
 def _as_format_2(run_dir):

@@ -168,7 +168,7 @@ LEGACY_SECTION_VALUES = {"ddpg": {"preact_l2": 0.0}}
 LEGACY_PHYSICS = PhysicsConfig(timestep=0.01, frame_skip=10, solver="Newton", integrator="Euler",
                                solver_iterations=4, ls_iterations=4, jacobian="dense", solver_loop="while")
 # Physics fields that runs saved before they existed ran with.
-LEGACY_PHYSICS_VALUES = {"jacobian": "dense", "solver_loop": "while"}
+LEGACY_PHYSICS_VALUES = {"solver_loop": "while"}
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
 _SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
