@@ -36,7 +36,7 @@ from flax import struct
 from envs_mjx.quiet_mjx import mjx
 
 from envs_mjx.layout import COLORS, MapSpec
-from envs_mjx.solver_loop import fixed_solver_iterations
+from envs_mjx.solver_loop import mjx_solver_loops
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +60,7 @@ class PhysicsConfig:
                                  # solves, library calls on a GPU) or "sparse" (plain array operations; equal to rounding)
     solver_loop: str = "scan"    # MJX's solver iterations: "scan" (a fixed count, stopping as MJX does by
                                  # masking) or "while" (MJX's own loop: a host round trip per iteration on a GPU)
+    unroll: bool = False         # unroll the substeps, solver iterations and line search (with "scan")
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -70,6 +71,8 @@ class PhysicsConfig:
             raise ValueError(f"physics.jacobian must be one of {', '.join(JACOBIANS)}, got {self.jacobian!r}")
         if self.solver_loop not in SOLVER_LOOPS:
             raise ValueError(f"physics.solver_loop must be one of {', '.join(SOLVER_LOOPS)}, got {self.solver_loop!r}")
+        if not isinstance(self.unroll, bool):
+            raise ValueError(f"physics.unroll must be true or false, got {self.unroll!r}")
         for name in ("frame_skip", "solver_iterations", "ls_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -308,9 +311,10 @@ class PointMazeEnv:
 
         def substep(d, _):
             d = d.replace(ctrl=actuator_controls(d.qpos, action, p))
-            with fixed_solver_iterations(p.solver_iterations) if p.solver_loop == "scan" else contextlib.nullcontext():
+            with (mjx_solver_loops(p.solver_iterations, p.unroll) if p.solver_loop == "scan"
+                  else contextlib.nullcontext()):
                 return mjx.step(self.mjx_model, d), None
-        data, _ = jax.lax.scan(substep, data, None, length=self.physics.frame_skip)
+        data, _ = jax.lax.scan(substep, data, None, length=p.frame_skip, unroll=p.unroll)
         return data
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:

@@ -4,7 +4,8 @@
 # defaults and a side-by-side baseline in the same process.
 #   bash scripts/gpu_issue14.sh grid    # the paper grid (4 maps x ldsc/dsc/ddpg x 8 seeds = 96) vs its cells
 #   bash scripts/gpu_issue14.sh gridprof  # the paper grid with a device-trace summary, beside the 12-17 physics
-#                                         # (MJX's while loop), the sparse factorisation and one solver iteration
+#                                         # (MJX's while loop), the unrolled solver loops, and those with the sparse
+#                                         # factorisation
 #   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
 #   bash scripts/gpu_issue14.sh train   # full step at 96 seeds: today's physics vs the 12-17 physics, kernels/step
 #   bash scripts/gpu_issue14.sh env     # bare env stepping at batch 64 and 1,024 for four physics settings
@@ -18,6 +19,8 @@ budget=${2:-560}
 LEGACY='legacy:physics.timestep=0.01;physics.frame_skip=10;physics.solver=Newton;physics.solver_iterations=4;physics.ls_iterations=4;physics.solver_loop=while'
 OLD1217='p1217:physics.solver_loop=while'    # the 12-17 physics: MJX's while loop
 SPARSE='sparse:physics.jacobian=sparse'
+UNROLL='unroll:physics.unroll=true'
+UNROLL_SPARSE='unroll_sparse:physics.unroll=true;physics.jacobian=sparse'
 CG4IF='cg4_implicitfast_5:physics.solver_iterations=4;physics.integrator=implicitfast'
 CG2_10='cg2_10:physics.timestep=0.01;physics.frame_skip=10'
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $OUT/gpu.txt
@@ -26,17 +29,17 @@ case $stage in
   grid)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --json $OUT/grid_paper_8.json ;;
   gridprof) run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
-           --cells-alone ${CELLS:-3} --variant "$OLD1217" --variant "$SPARSE" --variant it1:physics.solver_iterations=1 \
+           --cells-alone ${CELLS:-2} --variant "$OLD1217" --variant "$UNROLL" --variant "$UNROLL_SPARSE" \
            --profile /tmp/gprof \
            --json $OUT/gridprof_paper_8.json ;;
   train) run train --map point_maze --method ldsc --seeds 96 --steps 50 --variant "$LEGACY" \
            --profile /tmp/prof --json $OUT/train_96.json ;;
   env)   run env --map point_maze --batch 64,1024 --steps 100 --variant "$LEGACY" --variant "$OLD1217" \
-           --variant "$SPARSE" --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
+           --variant "$UNROLL" --variant "$UNROLL_SPARSE" --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
   wide)  run train --map point_maze --method ldsc --seeds 256,512 --steps 50 --profile /tmp/prof \
            --json $OUT/train_wide.json ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
-           CELLS=${CELLS:-3} bash $0 gridprof 300; bash $0 wide 170; bash $0 env 100 ;;
+           CELLS=${CELLS:-2} bash $0 gridprof 330; bash $0 wide 150; bash $0 env 100 ;;
   *) echo "unknown stage $stage"; exit 2 ;;
 esac
 ls -la $OUT

@@ -92,6 +92,7 @@ def test_solver_loop_as_a_scan_and_the_sparse_factorisation_change_no_physics():
     assert today[:14, 0].max() > 9.4                                     # the wall was hit
     # MJX's own while loop (the 12-17 settings): bitwise the same iterations.
     np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(solver_loop="while")), today)
+    np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(unroll=True)), today)
     # The sparse factorisation: the same up to float rounding.
     np.testing.assert_allclose(_contact_rollout(PhysicsConfig(jacobian="sparse")), today, atol=1e-5)
 
@@ -108,8 +109,8 @@ def test_bounded_while_stops_where_the_while_loop_stops():
 
 
 def test_the_fixed_solver_loop_leaves_other_while_loops_alone():
-    from envs_mjx.solver_loop import fixed_solver_iterations
-    with fixed_solver_iterations(1):
+    from envs_mjx.solver_loop import mjx_solver_loops
+    with mjx_solver_loops(1, unroll=True):
         n = jax.lax.while_loop(lambda i: i < 7, lambda i: i + 1, 0)
     assert int(n) == 7
     assert jax.lax.while_loop.__module__.startswith("jax")           # restored

@@ -182,6 +182,7 @@ def _as_format_2(run_dir):
     (["--set", "physics.frame_skip=0"], "physics.frame_skip must be a positive integer"),
     (["--set", "physics.jacobian=full"], "physics.jacobian must be one of sparse, dense, got 'full'"),
     (["--set", "physics.solver_loop=for"], "physics.solver_loop must be one of scan, while, got 'for'"),
+    (["--set", "physics.unroll=1"], "'physics.unroll=1': expected a bool"),
 ])
 def test_bad_sweep_values_exit_2_before_writing(tmp_path, capsys, argv, phrase):
     out = tmp_path / "never"
