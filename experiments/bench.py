@@ -29,6 +29,7 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import sys
 import time
 from typing import Callable, Sequence
@@ -202,11 +203,19 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
               f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
               + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
               + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
+              + _step_ops_text(row)
               + (f" | {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} MiB "
                  "per seed-step (XLA estimate)" if row["flops_per_seed_step"] else ""), flush=True)
         print_trace_summary(trace)
         del state
     return rows
+
+
+def _step_ops_text(row: dict) -> str:
+    if not row.get("ops_per_step"):
+        return ""
+    return (f" | per step {row['ops_per_step']:,} ops ({row['copies_per_step']:,} copies, "
+            f"{row['library_calls_per_step']} library calls), {row['host_syncs_per_step']} host round trips")
 
 
 def _cost_per_seed_step(compiled, seeds: int) -> dict:
@@ -300,7 +309,70 @@ def hlo_counts(text: str) -> dict:
     its fusions (each a kernel on a GPU; a loop over elements on the CPU)."""
     lines = text.splitlines()
     return dict(hlo_ops=sum(1 for line in lines if " = " in line),
-                fusions=sum(1 for line in lines if " = " in line and " fusion(" in line))
+                fusions=sum(1 for line in lines if " = " in line and " fusion(" in line), **ops_per_step(text))
+
+
+def _computations(text: str) -> tuple[dict[str, list[str]], str]:
+    """The HLO module's computations (name -> instruction lines) and the entry's name."""
+    comps, current, entry = {}, None, None
+    for line in text.splitlines():
+        head = re.match(r"^(ENTRY )?(%[\w.\-]+) ", line)
+        if head and line.rstrip().endswith("{"):
+            current = head.group(2)
+            comps[current] = []
+            entry = current if head.group(1) else entry
+        elif line.startswith("}"):
+            current = None
+        elif current:
+            comps[current].append(line)
+    return comps, entry
+
+
+def _opcode(line: str) -> str | None:
+    i = line.find(" = ")
+    m = re.search(r"[\]})] ([a-z][\w\-]*)\(", line[i:]) if i >= 0 else None
+    return m.group(1) if m else None
+
+
+def ops_per_step(text: str) -> dict:
+    """Ops that one iteration of the chunk's step loop executes (the outermost while loop of the
+    entry), each nested loop's body counted its trip-count times; bookkeeping ops (parameters,
+    tuples, constants, bitcasts) excluded. On a GPU each op is about one kernel launch. Also the
+    host round trips: one per iteration of a loop whose trip count XLA does not know (its
+    condition is evaluated on the host), and the copies and library calls among the ops."""
+    comps, entry = _computations(text)
+    free = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+    totals = dict(ops_per_step=0, copies_per_step=0, library_calls_per_step=0, host_syncs_per_step=0)
+
+    def walk(name, times):
+        for line in comps.get(name, ()):
+            op = _opcode(line)
+            if op is None or op in free:
+                continue
+            if op == "while":
+                body, cond = (re.search(rf"{k}=(%[\w.\-]+)", line).group(1) for k in ("body", "condition"))
+                trip = re.search(r'known_trip_count":\{"n":"(\d+)"', line)
+                n = int(trip.group(1)) if trip else 1      # unknown: counted once
+                if not trip:
+                    totals["host_syncs_per_step"] += times * (n + 1)
+                walk(body, times * n)
+                walk(cond, times * (n + (0 if trip else 1)))
+            elif op == "call":
+                walk(re.search(r"to_apply=(%[\w.\-]+)", line).group(1), times)
+            elif op == "conditional":
+                for branch in re.findall(r"%[\w.\-]+", line.split("branch_computations=")[-1].split("}")[0]):
+                    walk(branch, times)
+            else:
+                totals["ops_per_step"] += times
+                totals["copies_per_step"] += times * (op == "copy")
+                totals["library_calls_per_step"] += times * (op == "custom-call" and "lapack" in line
+                                                             or "cusolver" in line or "cublas" in line)
+
+    loops = [line for line in comps.get(entry, ()) if _opcode(line) == "while"]
+    if not loops:
+        return {k: None for k in totals}
+    walk(re.search(r"body=(%[\w.\-]+)", loops[0]).group(1), 1)
+    return totals
 
 
 def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
@@ -320,7 +392,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         row.update(steps=steps, device=_device_name(), seed_steps_per_s=row["elements"] / row["ms_per_step"] * 1e3)
         print(f"{row['program']:>26}: {row['elements']:>4} elements | {row['ms_per_step']:8.2f} ms/step | "
               f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s | "
-              f"{row['hlo_ops']:>7,} HLO ops, {row['fusions']:>6,} fusions", flush=True)      # as it comes: a long run cut short keeps its rows
+              f"{row['hlo_ops']:>7,} HLO ops, {row['fusions']:>6,} fusions" + _step_ops_text(row), flush=True)      # as it comes: a long run cut short keeps its rows
         rows.append(row)
 
     print(f"grid padding: {grid.padding}", flush=True)
