@@ -39,7 +39,7 @@ case $stage in
   wide)  run train --map point_maze --method ldsc --seeds 256,512 --steps 50 --profile /tmp/prof \
            --json $OUT/train_wide.json ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
-           CELLS=${CELLS:-2} bash $0 gridprof 330; bash $0 wide 150; bash $0 env 100 ;;
+           CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;
   *) echo "unknown stage $stage"; exit 2 ;;
 esac
 ls -la $OUT
