@@ -110,11 +110,16 @@ def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_swee
     assert (out / "tiny_room" / "ldsc" / "episodes.jsonl").read_text() == before
 
 
-def test_interrupted_run_resumes_to_the_same_results(tmp_path):
-    sweep = tiny_sweep(episodes=6)
+def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
+    # The uninterrupted run is the finished sweep's ldsc run (3 chunks; the programs of the
+    # same config are in the compile cache): stopped after chunk 1 and resumed, this run
+    # trains chunks 2 (with an evaluation) and 3 again.
+    sweep, out = finished_sweep
     config, spec = sweep_lib.run_config(sweep, sweep.maps[0], "ldsc"), sweep_lib.run_spec(sweep, sweep.maps[0])
-    straight = runs.run(config, spec, tmp_path / "a", progress=False)
-    partial = runs.run(config, spec, tmp_path / "b", progress=False, stop_after_chunks=2)
+    straight_dir = out / "tiny_room" / "ldsc"
+    straight = json.loads((straight_dir / "summary.json").read_text())
+    assert straight["chunks"] == 3
+    partial = runs.run(config, spec, tmp_path / "b", progress=False, stop_after_chunks=1)
     assert partial["interrupted"]
     # A half-written chunk after the last checkpoint is dropped and regenerated.
     with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
@@ -123,13 +128,13 @@ def test_interrupted_run_resumes_to_the_same_results(tmp_path):
     resumed = runs.run(config, spec, tmp_path / "b", resume=True, progress=False)
     assert resumed["final_eval"] == straight["final_eval"]
     assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
-    assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "b" / "episodes.jsonl").read_text()
+    assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "b" / "episodes.jsonl").read_text()
     # A run written in format 2 (one flat config) resumes from the command line to the same results.
     _as_format_2(tmp_path / "c")
     from experiments import inspect as inspect_mod
     assert inspect_mod.main([str(tmp_path / "c")]) == 0
     assert train_mod.main(["--out", str(tmp_path / "c"), "--resume", "--no-progress"]) == 0
-    assert (tmp_path / "a" / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
+    assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
 
 
 def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep, tmp_path):
