@@ -92,8 +92,10 @@ def test_more_subgoals_than_the_node_table_allows():
 
 
 def test_dsc_on_a_one_subgoal_map_is_ldsc_on_its_one_plan_tree():
-    ldsc = make_train(small_config(), n_seeds=1, chunk_steps=200)
-    dsc = make_train(small_config(method="dsc", tree=None), n_seeds=1, chunk_steps=200)
+    # The settings of the ldsc_tiny_run learning fixture (2 seeds, 500-step chunks): the ldsc
+    # programs compile once for both.
+    ldsc = make_train(open_room_config(schedule_steps=10_000), n_seeds=2, chunk_steps=500)
+    dsc = make_train(open_room_config(schedule_steps=10_000, method="dsc", tree=None), n_seeds=2, chunk_steps=500)
     a, b = ldsc.init(jax.random.PRNGKey(4)), dsc.init(jax.random.PRNGKey(4))
     for _ in range(2):
         a, la = ldsc.train_chunk(a)
