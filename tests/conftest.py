@@ -3,7 +3,16 @@
 import os
 import tempfile
 
-import jax
+# Cheaper LLVM passes (as test_option_critic.py compiles its programs): roughly a tenth off
+# the compile time that dominates this suite on a CPU, with bitwise the same results (checked
+# on 5 chunks of the tiny room's LDSC: all 292 state and evaluation leaves equal; LLVM -O0,
+# which sharding_run.py uses, changes 186 of them). Set before jax creates its CPU client,
+# which reads XLA_FLAGS once; the test workers and the subprocesses that tests start inherit it.
+LEAN_FLAG = "--xla_llvm_disable_expensive_passes=true"
+if LEAN_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), LEAN_FLAG]))
+
+import jax  # noqa: E402
 
 CACHE = os.environ.get("LDSC_TEST_CACHE", os.path.join(tempfile.gettempdir(), "ldsc_jax_test_cache"))
 jax.config.update("jax_compilation_cache_dir", CACHE)
