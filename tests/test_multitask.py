@@ -145,11 +145,9 @@ def test_init_from_cli_trains_from_transferred_options(two_task_run, tmp_path):
     _, state, _, _, run_dir = two_task_run
     out = tmp_path / "transfer"
     sets = sum((["--set", s] for s in ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")), [])
-    # The settings of the sweep in test_sweep_compares_transfer_with_scratch_and_reports_tasks
-    # (2 episodes, its evaluation and checkpoint intervals): its runs find these programs compiled.
-    rc = train_mod.main(["--map", ROOM, "--tree", TREE, "--seeds", "2", "--episodes", "2", "--chunk-steps", "100",
-                         "--eval-every", "20", "--checkpoint-every", "10", "--eval-episodes", "1",
-                         "--init-from", str(run_dir), "--out", str(out), "--no-progress"] + sets)
+    rc = train_mod.main(["--map", ROOM, "--tree", TREE, "--seeds", "2", "--episodes", "1", "--chunk-steps", "100",
+                         "--eval-episodes", "1", "--init-from", str(run_dir), "--out", str(out), "--no-progress"]
+                        + sets)
     assert rc == 0
     transfer = json.loads((out / "transfer.json").read_text())
     assert transfer["init_from"] == str(run_dir) and transfer["option_dqn"] == "copied"
