@@ -194,7 +194,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
                    new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
                    **hlo_counts(hlo),
-                   device_events_per_step=trace and trace["events_per_step"], trace=trace)
+                   trace=trace)
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
         print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
@@ -232,20 +232,12 @@ def _cost_per_seed_step(compiled, seeds: int) -> dict:
         return dict(flops_per_seed_step=None, bytes_per_seed_step=None, cost_error=repr(err)[:200])
 
 
-def device_events_per_step(trace_dir: str, steps: int) -> dict | None:
-    """Events per env step on each device plane of a jax.profiler trace (on a GPU: kernels and
-    memcpys per line, e.g. the stream lines), or None when the trace has no device plane (CPU)."""
-    summary = device_trace_summary(trace_dir, steps)
-    return summary and summary["events_per_step"]
-
-
 def device_trace_summary(trace_dir: str, steps: int, top: int = 25) -> dict | None:
     """Per env step, from the device planes of a jax.profiler trace: events per line, device time
     per line, and the `top` kernel names by device time (digits folded, so that the copies of one
     fusion count together) with their count. None when the trace has no device plane (CPU)."""
     import collections
     import glob
-    import re
     from jax.profiler import ProfileData
     files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True))
     if not files:
@@ -339,7 +331,8 @@ def ops_per_step(text: str) -> dict:
     entry), each nested loop's body counted its trip-count times; bookkeeping ops (parameters,
     tuples, constants, bitcasts) excluded. On a GPU each op is about one kernel launch. Also the
     host round trips: one per iteration of a loop whose trip count XLA does not know (its
-    condition is evaluated on the host), and the copies and library calls among the ops."""
+    condition is evaluated on the host), and the copies and library calls (LAPACK/cuSOLVER
+    factorisations, triangular solves) among the ops."""
     comps, entry = _computations(text)
     free = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
     totals = dict(ops_per_step=0, copies_per_step=0, library_calls_per_step=0, host_syncs_per_step=0)
@@ -365,8 +358,8 @@ def ops_per_step(text: str) -> dict:
             else:
                 totals["ops_per_step"] += times
                 totals["copies_per_step"] += times * (op == "copy")
-                totals["library_calls_per_step"] += times * (op == "custom-call" and "lapack" in line
-                                                             or "cusolver" in line or "cublas" in line)
+                totals["library_calls_per_step"] += times * (op == "custom-call" and any(
+                    lib in line for lib in ("lapack", "cusolver", "triangularSolve")))
 
     loops = [line for line in comps.get(entry, ()) if _opcode(line) == "while"]
     if not loops:

@@ -164,11 +164,11 @@ LEGACY_VALUES = {"global_noise_every_step": False, "option_init_updates": 0,
                  "global_actor_waits": False, "global_actor_wait_hits": 1}
 # The same for the fields of a section (e.g. `ddpg`).
 LEGACY_SECTION_VALUES = {"ddpg": {"preact_l2": 0.0}}
+# Physics fields that runs saved before they existed ran with.
+LEGACY_PHYSICS_VALUES = {"jacobian": "dense", "solver_loop": "while"}
 # The physics of runs saved before config.json held it.
 LEGACY_PHYSICS = PhysicsConfig(timestep=0.01, frame_skip=10, solver="Newton", integrator="Euler",
-                               solver_iterations=4, ls_iterations=4, jacobian="dense", solver_loop="while")
-# Physics fields that runs saved before they existed ran with.
-LEGACY_PHYSICS_VALUES = {"solver_loop": "while"}
+                               solver_iterations=4, ls_iterations=4, **LEGACY_PHYSICS_VALUES)
 # Fields that older runs saved and that no longer exist (they changed nothing): dropped on load.
 REMOVED_FIELDS = {"ddpg": ("gamma",)}
 _SECTIONS = {"ddpg": DDPGConfig, "option_dqn": DQNConfig, "subgoal_dqn": DQNConfig, "classifier": ClassifierConfig}
