@@ -7,6 +7,9 @@
 #                                         # (MJX's while loop), the unrolled solver loops, and those with the sparse
 #                                         # factorisation
 #   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
+#   bash scripts/gpu_issue14.sh session2  # cmdbuf, then train (the second command of a device window)
+#   bash scripts/gpu_issue14.sh cmdbuf    # the paper grid with XLA command buffers (CUDA graphs) over loops and
+#                                         # conditionals, today's physics and the unrolled loops
 #   bash scripts/gpu_issue14.sh train   # full step at 96 seeds: today's physics vs the 12-17 physics, kernels/step
 #   bash scripts/gpu_issue14.sh env     # bare env stepping at batch 64 and 1,024 for four physics settings
 #   bash scripts/gpu_issue14.sh wide    # full step at 256 and 512 seeds (best throughput), with a profile
@@ -38,6 +41,10 @@ case $stage in
            --variant "$UNROLL" --variant "$UNROLL_SPARSE" --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
   wide)  run train --map point_maze --method ldsc --seeds 256,512 --steps 50 --profile /tmp/prof \
            --json $OUT/train_wide.json ;;
+  cmdbuf) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+           run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
+           --cells-alone 0 --variant "$UNROLL" --json $OUT/grid_cmdbuf_8.json ;;
+  session2) bash $0 cmdbuf ${CMDBUF_S:-300}; bash $0 train ${TRAIN_S:-240} ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
            CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;
   *) echo "unknown stage $stage"; exit 2 ;;
