@@ -13,8 +13,12 @@ between calls. The device count changes the results only by float rounding (READ
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
+import json
 import time
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -23,13 +27,22 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 import envs_mjx
-from ldsc_jax.agents.config import ExperimentConfig
+from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.agents.ldsc import LDSC, GridPadding, LDSCState, Problem, load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
 from ldsc_jax.agents.types import Agent, StepInfo
 from ldsc_jax.learners.common import select
 from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
+from ldsc_jax.tree import resolve_tree_path
+
+# Trainers built in this process with the same settings share their programs (`Trainer._setup`):
+# a second one of a run (a resume, an inspection, a test) then traces nothing. The newest
+# PROGRAM_CACHE_SIZE settings are kept.
+PROGRAM_CACHE_SIZE = 8
+_PROGRAMS: "collections.OrderedDict[tuple, dict]" = collections.OrderedDict()
+_PROGRAM_FIELDS = ("mesh", "sharding", "_init", "_chunk", "_chunk_some", "_structural", "_fill", "_evaluate",
+                   "_nonfinite", "_put_seed", "_evaluate_many")
 
 
 @dataclasses.dataclass
@@ -72,11 +85,13 @@ class Trainer:
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
         agent = build_agent(config, env, tree, padding)
         self.padding = padding
-        self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices)
+        self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices,
+                    programs_key(type(self), [config], n_seeds, chunk_steps, devices, padding))
 
     def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
-               chunk_steps: int, devices: int | None) -> None:
-        """The programs of `agent` run on one element per (problem, seed number) pair."""
+               chunk_steps: int, devices: int | None, key: tuple) -> None:
+        """The programs of `agent` run on one element per (problem, seed number) pair; `key`
+        (`programs_key`) names what they compute, so that trainers of one key share them."""
         self.config, self.n_seeds, self.chunk_steps = config, len(problems), chunk_steps
         self.devices = devices_for(self.n_seeds, devices)
         self.mesh = seed_mesh(self.devices)
@@ -103,6 +118,18 @@ class Trainer:
                                  donate_argnums=0)
         self._evaluate_many: dict[int, Any] = {}
         self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
+        # The programs depend only on `key` (the problems and seed numbers are their arguments):
+        # a trainer of a key seen before takes that one's, already traced and compiled.
+        if key in _PROGRAMS:
+            _PROGRAMS.move_to_end(key)
+            for name, program in _PROGRAMS[key].items():
+                setattr(self, name, program)
+            self.problems = jax.device_put(self.problems, self.sharding)
+            self.seed_numbers = jax.device_put(self.seed_numbers, self.sharding)
+        else:
+            _PROGRAMS[key] = {name: getattr(self, name) for name in _PROGRAM_FIELDS}
+            while len(_PROGRAMS) > PROGRAM_CACHE_SIZE:
+                _PROGRAMS.popitem(last=False)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states, element i keyed by `fold_in(key, its seed number)` (seeds
@@ -317,7 +344,27 @@ class GridTrainer(Trainer):
         self.cell_elements = np.arange(len(configs) * n_seeds).reshape(len(configs), n_seeds)
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
-                    seeds, chunk_steps, devices)
+                    seeds, chunk_steps, devices, programs_key(type(self), configs, n_seeds, chunk_steps, devices, padding))
+
+
+def programs_key(kind: type, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int, devices: int | None,
+                 padding: GridPadding | None) -> tuple:
+    """What a trainer's programs compute: its class, each cell's settings with the contents of
+    its map and tree files (a file edited in between gives a new key), the seed count, chunk
+    length, device count and padding."""
+    def digest(path) -> str:
+        try:
+            return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+        except OSError:
+            return f"unreadable:{path}"
+    cells = []
+    for c in configs:
+        files = [digest(envs_mjx.map_path(c.map))]
+        if get_method(c.method).uses_tree:
+            files.append(digest(resolve_tree_path(c.tree, envs_mjx.load_spec(c.map).name)))
+        cells.append((json.dumps(config_to_dict(c), sort_keys=True, default=str), *files))
+    return (kind.__qualname__, tuple(cells), n_seeds, chunk_steps, devices,
+            None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str))
 
 
 def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None) -> Agent:

@@ -371,3 +371,25 @@ def test_exploration_schedules_scale_with_the_run():
     np.testing.assert_allclose([ddpg_c.eps_decay, ddpg_c.eps_decay_option], [1e-5 / f, 2e-5 / f])
     assert LDSCConfig().scaled_learners()[1].eps_linear_steps == 50_000       # unscaled: DSC's numbers
     assert with_schedule_budget(ExperimentConfig.of(schedule_steps=5), RunSpec()).agent.schedule_steps == 5
+
+
+def test_trainers_of_the_same_settings_share_their_programs(tmp_path):
+    """A second trainer of the same settings (a resume, an inspection) takes the first one's
+    traced programs; other settings, another seed count or an edited tree file do not."""
+    import shutil
+    from ldsc_jax import train
+    tree = tmp_path / "tree.json"
+    shutil.copy(TINY["tree"], tree)
+    config = small_config(tree=str(tree))
+    first = make_train(config, 2, chunk_steps=10)
+    again = make_train(small_config(tree=str(tree)), 2, chunk_steps=10)
+    assert again._chunk is first._chunk and again._evaluate_many is first._evaluate_many
+    assert again.problems is not first.problems          # its own arguments, laid out alike
+    for other in (make_train(config, 3, chunk_steps=10), make_train(config, 2, chunk_steps=20),
+                  make_train(small_config(tree=str(tree), gestation=2), 2, chunk_steps=10)):
+        assert other._chunk is not first._chunk
+    tree.write_text(tree.read_text().replace('"instruction"', ' "instruction"', 1))   # same tree, edited file
+    assert make_train(config, 2, chunk_steps=10)._chunk is not first._chunk
+    for n in range(train.PROGRAM_CACHE_SIZE + 1):         # only the newest settings are kept
+        make_train(config, 2, chunk_steps=11 + n)
+    assert make_train(config, 2, chunk_steps=10)._chunk is not first._chunk
