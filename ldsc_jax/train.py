@@ -86,7 +86,7 @@ class Trainer:
         agent = build_agent(config, env, tree, padding)
         self.padding = padding
         self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices,
-                    programs_key(type(self), [config], n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), [(config, env)], n_seeds, chunk_steps, devices, padding))
 
     def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
                chunk_steps: int, devices: int | None, key: tuple) -> None:
@@ -94,15 +94,30 @@ class Trainer:
         (`programs_key`) names what they compute, so that trainers of one key share them."""
         self.config, self.n_seeds, self.chunk_steps = config, len(problems), chunk_steps
         self.devices = devices_for(self.n_seeds, devices)
-        self.mesh = seed_mesh(self.devices)
-        self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
         self.method = get_method(config.method)
         self.env, self.tree, self.agent = env, tree, agent
+        self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
+        # The programs depend only on `key` (the problems and seed numbers are their arguments):
+        # a trainer of a key seen before takes that one's, already traced and compiled.
+        if key in _PROGRAMS:
+            _PROGRAMS.move_to_end(key)
+            for name, program in _PROGRAMS[key].items():
+                setattr(self, name, program)
+        else:
+            self._build_programs()
+            _PROGRAMS[key] = {name: getattr(self, name) for name in _PROGRAM_FIELDS}
+            while len(_PROGRAMS) > PROGRAM_CACHE_SIZE:
+                _PROGRAMS.popitem(last=False)
         # What each element solves (`agent.bind`) and its seed number, laid out like the state.
         self.problems = jax.device_put(jax.tree.map(lambda *xs: jnp.stack(xs), *problems), self.sharding)
         self.seed_numbers = jax.device_put(jnp.asarray(seeds, jnp.int32), self.sharding)
         # [seeds] each element's episode length (a failed evaluation episode counts as this).
         self.time_limits = np.array([int((p.env if isinstance(p, Problem) else p).time_limit) for p in problems])
+
+    def _build_programs(self) -> None:
+        """The device mesh, the state's sharding and the (lazily compiled) programs."""
+        self.mesh = seed_mesh(self.devices)
+        self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
         # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
         seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
         self._init = per_device(self._init_impl, mesh, (P(), seeds, seeds), seeds)
@@ -111,25 +126,12 @@ class Trainer:
                                       donate_argnums=0)
         self._structural = per_device(self._structural_impl, mesh, (seeds, seeds), seeds, donate_argnums=0)
         self._fill = per_device(self._fill_one_seed, mesh, (seeds, seeds), seeds, donate_argnums=0) \
-            if hasattr(agent, "fill_option_data") else None
+            if hasattr(self.agent, "fill_option_data") else None
         self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, seeds, P(), P()), seeds)
         self._nonfinite = per_device(jax.vmap(nonfinite_parameters), mesh, seeds, seeds)
         self._put_seed = jax.jit(lambda state, s, one: jax.tree.map(lambda x, y: x.at[s].set(y), state, one),
                                  donate_argnums=0)
         self._evaluate_many: dict[int, Any] = {}
-        self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
-        # The programs depend only on `key` (the problems and seed numbers are their arguments):
-        # a trainer of a key seen before takes that one's, already traced and compiled.
-        if key in _PROGRAMS:
-            _PROGRAMS.move_to_end(key)
-            for name, program in _PROGRAMS[key].items():
-                setattr(self, name, program)
-            self.problems = jax.device_put(self.problems, self.sharding)
-            self.seed_numbers = jax.device_put(self.seed_numbers, self.sharding)
-        else:
-            _PROGRAMS[key] = {name: getattr(self, name) for name in _PROGRAM_FIELDS}
-            while len(_PROGRAMS) > PROGRAM_CACHE_SIZE:
-                _PROGRAMS.popitem(last=False)
 
     def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
         """Independent initial states, element i keyed by `fold_in(key, its seed number)` (seeds
@@ -344,26 +346,23 @@ class GridTrainer(Trainer):
         self.cell_elements = np.arange(len(configs) * n_seeds).reshape(len(configs), n_seeds)
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
-                    seeds, chunk_steps, devices, programs_key(type(self), configs, n_seeds, chunk_steps, devices, padding))
+                    seeds, chunk_steps, devices,
+                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding))
 
 
-def programs_key(kind: type, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int, devices: int | None,
-                 padding: GridPadding | None) -> tuple:
-    """What a trainer's programs compute: its class, each cell's settings with the contents of
-    its map and tree files (a file edited in between gives a new key), the seed count, chunk
-    length, device count and padding."""
-    def digest(path) -> str:
-        try:
-            return hashlib.sha1(Path(path).read_bytes()).hexdigest()
-        except OSError:
-            return f"unreadable:{path}"
-    cells = []
-    for c in configs:
+def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,
+                 devices: int | None, padding: GridPadding | None) -> tuple:
+    """What a trainer's programs compute: its class, each (config, env) cell's settings with the
+    contents of its map and tree files (a file edited in between gives a new key), the seed count,
+    chunk length, device count and padding."""
+    digest = lambda path: hashlib.sha1(Path(path).read_bytes()).hexdigest()
+    keys = []
+    for c, env in cells:
         files = [digest(envs_mjx.map_path(c.map))]
         if get_method(c.method).uses_tree:
-            files.append(digest(resolve_tree_path(c.tree, envs_mjx.load_spec(c.map).name)))
-        cells.append((json.dumps(config_to_dict(c), sort_keys=True, default=str), *files))
-    return (kind.__qualname__, tuple(cells), n_seeds, chunk_steps, devices,
+            files.append(digest(resolve_tree_path(c.tree, env.name)))
+        keys.append((json.dumps(config_to_dict(c), sort_keys=True, default=str), *files))
+    return (kind.__qualname__, tuple(keys), n_seeds, chunk_steps, devices,
             None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str))
 
 
