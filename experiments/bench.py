@@ -38,6 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from envs_mjx.quiet_mjx import mjx
+from experiments import hlo_stats
+from experiments.hlo_stats import roofline
 
 
 def _device_name() -> str:
@@ -193,8 +195,9 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
                    peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
                    bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
                    new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
-                   **hlo_counts(hlo),
+                   **_hlo_counts(hlo),
                    trace=trace)
+        _add_roofline(row, seeds // trainer.devices)
         rows.append(row)
         mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
         print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
@@ -204,11 +207,21 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
               + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
               + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
               + _step_ops_text(row)
-              + (f" | {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} MiB "
-                 "per seed-step (XLA estimate)" if row["flops_per_seed_step"] else ""), flush=True)
+              + (f" | XLA's estimate {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} "
+                 "MiB per seed-step" if row["flops_per_seed_step"] else ""), flush=True)
+        print_roofline(row)
         print_trace_summary(trace)
         del state
     return rows
+
+
+def _hlo_counts(text: str) -> dict:
+    """`hlo_stats.hlo_counts`, or what it could count: a benchmark keeps its timings whatever
+    HLO a backend prints."""
+    try:
+        return hlo_stats.hlo_counts(text)
+    except Exception as err:
+        return dict(hlo_ops=text.count(" = "), fusions=text.count(" fusion("), hlo_error=repr(err)[:200])
 
 
 def _step_ops_text(row: dict) -> str:
@@ -216,6 +229,31 @@ def _step_ops_text(row: dict) -> str:
         return ""
     return (f" | per step {row['ops_per_step']:,} ops ({row['copies_per_step']:,} copies, "
             f"{row['library_calls_per_step']} library calls), {row['host_syncs_per_step']} host round trips")
+
+
+def _add_roofline(row: dict, elements_per_device: int) -> None:
+    """The step's FLOPs and bytes per element from the HLO (`hlo_stats.step_cost`: every loop
+    expanded, in-place updates counted at their size) and, on a card in `hlo_stats.PEAKS`, the
+    roofline of the measured step."""
+    if not row.get("step_bytes"):
+        return
+    row.update(hlo_flops_per_element_step=row["step_flops"] / elements_per_device,
+               hlo_bytes_per_element_step=row["step_bytes"] / elements_per_device)
+    row["roofline"] = roofline(row["ms_per_step"], elements_per_device, row["hlo_flops_per_element_step"],
+                               row["hlo_bytes_per_element_step"], row.get("device", ""))
+
+
+def print_roofline(row: dict) -> None:
+    if not row.get("hlo_bytes_per_element_step"):
+        return
+    text = (f"    per element-step (HLO, loops expanded): {row['hlo_flops_per_element_step'] / 1e6:.1f} MFLOP, "
+            f"{row['hlo_bytes_per_element_step'] / 2**20:.1f} MiB")
+    r = row.get("roofline")
+    if r:
+        text += (f" | on the {r['card']}: {r['bytes_s'] / 1e12:.2f} TB/s = {r['fraction_of_bandwidth']:.0%} of its "
+                 f"bandwidth (bound {r['bandwidth_bound_ms']:.2f} ms/step), {r['flop_s'] / 1e12:.2f} TFLOP/s = "
+                 f"{r['fraction_of_fp32_peak']:.0%} of FP32 (bound {r['fp32_bound_ms']:.2f} ms/step)")
+    print(text, flush=True)
 
 
 def _cost_per_seed_step(compiled, seeds: int) -> dict:
@@ -292,80 +330,10 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None) -> 
             state, _ = compiled(state, trainer.problems)
             jax.block_until_ready(state.env_steps)
         trace = device_trace_summary(profile_dir, trainer.chunk_steps)
-    return dict(compile_s=compile_s, **hlo_counts(compiled.as_text()), ms_per_step=best / trainer.chunk_steps * 1e3,
-                trace=trace)
-
-
-def hlo_counts(text: str) -> dict:
-    """Instructions of a compiled program's HLO (in every computation, fused ones included) and
-    its fusions (each a kernel on a GPU; a loop over elements on the CPU)."""
-    lines = text.splitlines()
-    return dict(hlo_ops=sum(1 for line in lines if " = " in line),
-                fusions=sum(1 for line in lines if " = " in line and " fusion(" in line), **ops_per_step(text))
-
-
-def _computations(text: str) -> tuple[dict[str, list[str]], str]:
-    """The HLO module's computations (name -> instruction lines) and the entry's name."""
-    comps, current, entry = {}, None, None
-    for line in text.splitlines():
-        head = re.match(r"^(ENTRY )?(%[\w.\-]+) ", line)
-        if head and line.rstrip().endswith("{"):
-            current = head.group(2)
-            comps[current] = []
-            entry = current if head.group(1) else entry
-        elif line.startswith("}"):
-            current = None
-        elif current:
-            comps[current].append(line)
-    return comps, entry
-
-
-def _opcode(line: str) -> str | None:
-    i = line.find(" = ")
-    m = re.search(r"[\]})] ([a-z][\w\-]*)\(", line[i:]) if i >= 0 else None
-    return m.group(1) if m else None
-
-
-def ops_per_step(text: str) -> dict:
-    """Ops that one iteration of the chunk's step loop executes (the outermost while loop of the
-    entry), each nested loop's body counted its trip-count times; bookkeeping ops (parameters,
-    tuples, constants, bitcasts) excluded. On a GPU each op is about one kernel launch. Also the
-    host round trips: one per iteration of a loop whose trip count XLA does not know (its
-    condition is evaluated on the host), and the copies and library calls (LAPACK/cuSOLVER
-    factorisations, triangular solves) among the ops."""
-    comps, entry = _computations(text)
-    free = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
-    totals = dict(ops_per_step=0, copies_per_step=0, library_calls_per_step=0, host_syncs_per_step=0)
-
-    def walk(name, times):
-        for line in comps.get(name, ()):
-            op = _opcode(line)
-            if op is None or op in free:
-                continue
-            if op == "while":
-                body, cond = (re.search(rf"{k}=(%[\w.\-]+)", line).group(1) for k in ("body", "condition"))
-                trip = re.search(r'known_trip_count":\{"n":"(\d+)"', line)
-                n = int(trip.group(1)) if trip else 1      # unknown: counted once
-                if not trip:
-                    totals["host_syncs_per_step"] += times * (n + 1)
-                walk(body, times * n)
-                walk(cond, times * (n + (0 if trip else 1)))
-            elif op == "call":
-                walk(re.search(r"to_apply=(%[\w.\-]+)", line).group(1), times)
-            elif op == "conditional":
-                for branch in re.findall(r"%[\w.\-]+", line.split("branch_computations=")[-1].split("}")[0]):
-                    walk(branch, times)
-            else:
-                totals["ops_per_step"] += times
-                totals["copies_per_step"] += times * (op == "copy")
-                totals["library_calls_per_step"] += times * (op == "custom-call" and any(
-                    lib in line for lib in ("lapack", "cusolver", "triangularSolve")))
-
-    loops = [line for line in comps.get(entry, ()) if _opcode(line) == "while"]
-    if not loops:
-        return {k: None for k in totals}
-    walk(re.search(r"body=(%[\w.\-]+)", loops[0]).group(1), 1)
-    return totals
+    row = dict(compile_s=compile_s, **_hlo_counts(compiled.as_text()), ms_per_step=best / trainer.chunk_steps * 1e3,
+               trace=trace, device=_device_name())
+    _add_roofline(row, trainer.n_seeds // trainer.devices)
+    return row
 
 
 def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
@@ -386,6 +354,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         print(f"{row['program']:>26}: {row['elements']:>4} elements | {row['ms_per_step']:8.2f} ms/step | "
               f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s | "
               f"{row['hlo_ops']:>7,} HLO ops, {row['fusions']:>6,} fusions" + _step_ops_text(row), flush=True)      # as it comes: a long run cut short keeps its rows
+        print_roofline(row)
         rows.append(row)
 
     print(f"grid padding: {grid.padding}", flush=True)
