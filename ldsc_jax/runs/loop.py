@@ -242,10 +242,15 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     return summary
 
 
+def _alive(frozen: FrozenSeeds, n: int) -> np.ndarray:
+    """[n] whether each seed still trains (is not frozen)."""
+    return np.array([s not in frozen.at for s in range(n)], dtype=bool)
+
+
 def _progress_of(state, frozen: FrozenSeeds, among: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
     """(episodes of each seed that is not frozen (of `among`), env steps per seed); None once all are frozen."""
     episodes, env_steps = to_host((state.episodes, state.env_steps))
-    alive = np.array([s not in frozen.at for s in range(len(episodes))])
+    alive = _alive(frozen, len(episodes))
     if among is not None:
         alive &= among
     return (episodes[alive] if alive.any() else None), int(env_steps[alive].max() if alive.any() else env_steps.max())
@@ -256,7 +261,7 @@ def _finished_groups(state, frozen: FrozenSeeds, groups: np.ndarray, finished: d
     """The groups that reach their budget at `chunk`: every seed that is not frozen has
     `spec.episodes` episodes, or `spec.max_steps` env steps (or every seed is frozen)."""
     episodes, env_steps = to_host((state.episodes, state.env_steps))
-    alive = np.array([s not in frozen.at for s in range(len(episodes))])
+    alive = _alive(frozen, len(episodes))
     out = {}
     for g in np.unique(groups):
         if int(g) in finished:
