@@ -8,6 +8,7 @@
 #                                         # factorisation
 #   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
 #   bash scripts/gpu_issue14.sh session2  # cmdbuf, then train (the second command of a device window)
+#   bash scripts/gpu_issue14.sh mini 330  # little device time left: the paper grid, one cell, the unrolled loops
 #   bash scripts/gpu_issue14.sh cmdbuf    # the paper grid with XLA command buffers (CUDA graphs) over loops and
 #                                         # conditionals, today's physics and the unrolled loops
 #   bash scripts/gpu_issue14.sh train   # full step at 96 seeds: today's physics vs the 12-17 physics, kernels/step
@@ -44,6 +45,8 @@ case $stage in
   cmdbuf) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
            run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone 0 --variant "$UNROLL" --json $OUT/grid_cmdbuf_8.json ;;
+  mini)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
+           --cells-alone 1 --variant "$UNROLL" --json $OUT/grid_mini.json ;;
   session2) bash $0 cmdbuf ${CMDBUF_S:-300}; bash $0 train ${TRAIN_S:-240} ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
            CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;
