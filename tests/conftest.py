@@ -21,3 +21,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # processes, the examples) share the cache too: jax reads these at its import there.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Free the compiled programs before a pytest-xdist worker reports that it has finished.
+    Freed in the worker's teardown instead, they can keep it busy past execnet's 5 s grace, and
+    execnet then stops it with a SIGINT, which lands as a KeyboardInterrupt in jax's
+    garbage-collection callback (a warning after the last test)."""
+    import gc
+
+    from ldsc_jax import train
+    train._PROGRAMS.clear()
+    jax.clear_caches()
+    gc.collect()
