@@ -61,6 +61,8 @@ class PhysicsConfig:
     solver_loop: str = "scan"    # MJX's solver iterations: "scan" (a fixed count, stopping as MJX does by
                                  # masking) or "while" (MJX's own loop: a host round trip per iteration on a GPU)
     unroll: bool = False         # unroll the substeps, solver iterations and line search (with "scan")
+    unroll_line_search: bool = False  # unroll only MJX's line search: no loop-carried copies there (320 of a
+                                      # step's 506 on Point Maze), at the default's compile time
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -71,8 +73,9 @@ class PhysicsConfig:
             raise ValueError(f"physics.jacobian must be one of {', '.join(JACOBIANS)}, got {self.jacobian!r}")
         if self.solver_loop not in SOLVER_LOOPS:
             raise ValueError(f"physics.solver_loop must be one of {', '.join(SOLVER_LOOPS)}, got {self.solver_loop!r}")
-        if not isinstance(self.unroll, bool):
-            raise ValueError(f"physics.unroll must be true or false, got {self.unroll!r}")
+        for name in ("unroll", "unroll_line_search"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"physics.{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("frame_skip", "solver_iterations", "ls_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -311,7 +314,7 @@ class PointMazeEnv:
 
         def substep(d, _):
             d = d.replace(ctrl=actuator_controls(d.qpos, action, p))
-            with (mjx_solver_loops(p.solver_iterations, p.unroll) if p.solver_loop == "scan"
+            with (mjx_solver_loops(p.solver_iterations, p.unroll, p.unroll_line_search) if p.solver_loop == "scan"
                   else contextlib.nullcontext()):
                 return mjx.step(self.mjx_model, d), None
         data, _ = jax.lax.scan(substep, data, None, length=p.frame_skip, unroll=p.unroll)

@@ -47,10 +47,10 @@ def _unrolled_while_loop_scan(cond_fun, body_fun, init_val, max_iter):
 
 
 @contextlib.contextmanager
-def mjx_solver_loops(iterations: int, unroll: bool = False) -> Iterator[None]:
+def mjx_solver_loops(iterations: int, unroll: bool = False, unroll_line_search: bool = False) -> Iterator[None]:
     """While tracing inside this context, MJX's solver loop (bounded by `opt.iterations`, the
     `iterations` given here) is a `bounded_while`; with `unroll`, it and the line search are
-    unrolled. Other loops are unchanged."""
+    unrolled; with `unroll_line_search`, the line search alone. Other loops are unchanged."""
     from mujoco.mjx._src import solver
     original_while, original_ls = jax.lax.while_loop, getattr(solver, "_while_loop_scan", None)
 
@@ -60,7 +60,7 @@ def mjx_solver_loops(iterations: int, unroll: bool = False) -> Iterator[None]:
         return original_while(cond_fun, body_fun, init_val)
 
     jax.lax.while_loop = while_loop
-    if unroll and original_ls is not None:
+    if (unroll or unroll_line_search) and original_ls is not None:
         solver._while_loop_scan = _unrolled_while_loop_scan
     try:
         yield

@@ -25,6 +25,7 @@ OLD1217='p1217:physics.solver_loop=while'    # the 12-17 physics: MJX's while lo
 SPARSE='sparse:physics.jacobian=sparse'
 UNROLL='unroll:physics.unroll=true'
 UNROLL_SPARSE='unroll_sparse:physics.unroll=true;physics.jacobian=sparse'
+UNROLL_LS='unroll_ls:physics.unroll_line_search=true'     # the line search alone: no loop-carried copies there
 CG4IF='cg4_implicitfast_5:physics.solver_iterations=4;physics.integrator=implicitfast'
 CG2_10='cg2_10:physics.timestep=0.01;physics.frame_skip=10'
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $OUT/gpu.txt
@@ -33,20 +34,20 @@ case $stage in
   grid)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --json $OUT/grid_paper_8.json ;;
   gridprof) run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
-           --cells-alone ${CELLS:-2} --variant "$OLD1217" --variant "$UNROLL" --variant "$UNROLL_SPARSE" \
+           --cells-alone ${CELLS:-2} --variant "$OLD1217" --variant "$UNROLL" --variant "$UNROLL_LS" --variant "$UNROLL_SPARSE" \
            --profile /tmp/gprof \
            --json $OUT/gridprof_paper_8.json ;;
   train) run train --map point_maze --method ldsc --seeds 96 --steps 50 --variant "$LEGACY" \
            --profile /tmp/prof --json $OUT/train_96.json ;;
   env)   run env --map point_maze --batch 64,1024 --steps 100 --variant "$LEGACY" --variant "$OLD1217" \
-           --variant "$UNROLL" --variant "$UNROLL_SPARSE" --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
+           --variant "$UNROLL" --variant "$UNROLL_LS" --variant "$UNROLL_SPARSE" --variant "$CG2_10" --json $OUT/env_point_maze.json ;;
   wide)  run train --map point_maze --method ldsc --seeds 256,512 --steps 50 --profile /tmp/prof \
            --json $OUT/train_wide.json ;;
   cmdbuf) XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
            run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone 0 --variant "$UNROLL" --json $OUT/grid_cmdbuf_8.json ;;
   mini)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
-           --cells-alone 1 --variant "$UNROLL" --json $OUT/grid_mini.json ;;
+           --cells-alone 1 --variant "$UNROLL" --variant "$UNROLL_LS" --json $OUT/grid_mini.json ;;
   session2) bash $0 cmdbuf ${CMDBUF_S:-300}; bash $0 train ${TRAIN_S:-240} ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
            CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;

@@ -93,6 +93,7 @@ def test_solver_loop_as_a_scan_and_the_sparse_factorisation_change_no_physics():
     # MJX's own while loop (the 12-17 settings): bitwise the same iterations.
     np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(solver_loop="while")), today)
     np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(unroll=True)), today)
+    np.testing.assert_array_equal(_contact_rollout(PhysicsConfig(unroll_line_search=True)), today)
     # The sparse factorisation: the same up to float rounding.
     np.testing.assert_allclose(_contact_rollout(PhysicsConfig(jacobian="sparse")), today, atol=1e-5)
 
