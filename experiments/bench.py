@@ -9,7 +9,9 @@
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
-DDPG steps, done between chunks).
+DDPG steps, done between chunks). `train` and `grid` also count a step's ops, FLOPs and bytes
+of memory traffic in the compiled HLO (`experiments/hlo_stats.py`) and, on an H100 or H200,
+print the roofline of the measured step and the ops that move the most bytes.
 
 `grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
