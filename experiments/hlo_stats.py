@@ -173,6 +173,10 @@ def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[In
         return sum(size(o) for o in ins.operands[1:]) + size(update)
     if ins.opcode in SLICING:
         return 2 * type_bytes(ins.type) + sum(size(o) for o in ins.operands[1:])
+    if ins.opcode == "custom-call":      # a library call's scratch space (s8/u8 results, cuBLAS's workspace) is not traffic
+        result = sum(DTYPE_BYTES.get(dt, 4) * math.prod(int(d) for d in dims.split(",") if d)
+                     for dt, dims in _ARRAY.findall(ins.type) if dt not in ("s8", "u8"))
+        return sum(size(o) for o in ins.operands) + result
     if ins.opcode != "fusion" or ins.attr("calls") not in comps:
         return sum(size(o) for o in ins.operands) + type_bytes(ins.type)
     body = comps[ins.attr("calls")]

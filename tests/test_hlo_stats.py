@@ -86,3 +86,13 @@ def test_roofline_against_hand_computed_values():
     assert r["bandwidth_bound_ms"] == pytest.approx(1e9 / 3.35e12 * 1e3)
     assert r["fp32_bound_ms"] == pytest.approx(1e9 / 67e12 * 1e3)
     assert hlo_stats.roofline(1.0, 1, 1.0, 1.0, "cpu") is None
+
+
+def test_a_gpu_gemm_call_counts_its_product_not_its_workspace():
+    line = ('  %custom-call.1 = (f32[64,300]{1,0}, s8[4194304]{0}) custom-call(%a, %b), '
+            'custom_call_target="__cublas$gemm", backend_config={"gemm_backend_config":{"dot_dimension_numbers":'
+            '{"lhs_contracting_dimensions":["1"],"rhs_contracting_dimensions":["0"]}}}')
+    gemm = hlo_stats.Instruction(line)
+    shapes = {"%a": "f32[64,400]{1,0}", "%b": "f32[400,300]{1,0}"}
+    assert hlo_stats._op_bytes(gemm, shapes, {}) == (64 * 400 + 400 * 300 + 64 * 300) * 4
+    assert hlo_stats._op_flops(gemm, shapes, {}) == 2 * 64 * 300 * 400
