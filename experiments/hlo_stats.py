@@ -50,10 +50,10 @@ class Instruction:
         return m.group(1) if m else None
 
 
-def type_bytes(type_text: str) -> int:
-    """Bytes of an HLO type (a tuple's elements summed)."""
+def type_bytes(type_text: str, skip: tuple[str, ...] = ()) -> int:
+    """Bytes of an HLO type (a tuple's elements summed, those of a dtype in `skip` left out)."""
     return sum(DTYPE_BYTES.get(dt, 4) * math.prod(int(d) for d in dims.split(",") if d)
-               for dt, dims in _ARRAY.findall(type_text))
+               for dt, dims in _ARRAY.findall(type_text) if dt not in skip)
 
 
 def type_dims(type_text: str) -> list[int]:
@@ -174,9 +174,7 @@ def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[In
     if ins.opcode in SLICING:
         return 2 * type_bytes(ins.type) + sum(size(o) for o in ins.operands[1:])
     if ins.opcode == "custom-call":      # a library call's scratch space (s8/u8 results, cuBLAS's workspace) is not traffic
-        result = sum(DTYPE_BYTES.get(dt, 4) * math.prod(int(d) for d in dims.split(",") if d)
-                     for dt, dims in _ARRAY.findall(ins.type) if dt not in ("s8", "u8"))
-        return sum(size(o) for o in ins.operands) + result
+        return sum(size(o) for o in ins.operands) + type_bytes(ins.type, skip=("s8", "u8"))
     if ins.opcode != "fusion" or ins.attr("calls") not in comps:
         return sum(size(o) for o in ins.operands) + type_bytes(ins.type)
     body = comps[ins.attr("calls")]
