@@ -221,7 +221,7 @@ def _hlo_counts(text: str) -> dict:
     """`hlo_stats.hlo_counts`, or what it could count: a benchmark keeps its timings whatever
     HLO a backend prints."""
     try:
-        return dict(hlo_stats.hlo_counts(text), heaviest_ops=hlo_stats.heaviest_ops(text, 12))
+        return hlo_stats.hlo_counts(text, top=12)
     except Exception as err:
         return dict(hlo_ops=text.count(" = "), fusions=text.count(" fusion("), hlo_error=repr(err)[:200])
 
@@ -239,7 +239,8 @@ def _add_roofline(row: dict, elements_per_device: int) -> None:
     roofline of the measured step."""
     if not row.get("step_bytes"):
         return
-    row.update(hlo_flops_per_element_step=row["step_flops"] / elements_per_device,
+    row.update(elements_per_device=elements_per_device,
+               hlo_flops_per_element_step=row["step_flops"] / elements_per_device,
                hlo_bytes_per_element_step=row["step_bytes"] / elements_per_device)
     row["roofline"] = roofline(row["ms_per_step"], elements_per_device, row["hlo_flops_per_element_step"],
                                row["hlo_bytes_per_element_step"], row.get("device", ""))
@@ -256,9 +257,8 @@ def print_roofline(row: dict) -> None:
                  f"bandwidth (bound {r['bandwidth_bound_ms']:.2f} ms/step), {r['flop_s'] / 1e12:.2f} TFLOP/s = "
                  f"{r['fraction_of_fp32_peak']:.0%} of FP32 (bound {r['fp32_bound_ms']:.2f} ms/step)")
     print(text, flush=True)
-    per = row["step_bytes"] / row["hlo_bytes_per_element_step"]        # elements per device
     for op in row.get("heaviest_ops", [])[:8]:
-        print(f"      {op['bytes'] / per / 2 ** 20:7.2f} MiB {op['times']:4d}x {op['op']:>12} {op['type']:<34} "
+        print(f"      {op['bytes'] / row['elements_per_device'] / 2 ** 20:7.2f} MiB {op['times']:4d}x {op['op']:>12} {op['type']:<34} "
               f"{op['name'][-70:]}", flush=True)
 
 

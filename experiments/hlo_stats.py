@@ -78,14 +78,18 @@ def parse_module(text: str) -> tuple[dict[str, list[Instruction]], str | None]:
     return comps, entry
 
 
-def hlo_counts(text: str) -> dict:
+def hlo_counts(text: str, top: int = 0) -> dict:
     """Instructions of a compiled program's HLO (in every computation, fused ones included), its
-    fusions (each a kernel on a GPU; a loop over elements on the CPU), `ops_per_step` and
-    `step_cost`."""
+    fusions (each a kernel on a GPU; a loop over elements on the CPU), `ops_per_step`,
+    `step_cost` and, with `top`, the `top` ops that move the most bytes (`heaviest_ops`)."""
     comps, entry = parse_module(text)
     every = [i for body in comps.values() for i in body]
-    return dict(hlo_ops=len(every), fusions=sum(i.opcode == "fusion" for i in every),
-                **ops_per_step(comps, entry), **step_cost(comps, entry))
+    costs = op_costs(comps, entry)
+    counts = dict(hlo_ops=len(every), fusions=sum(i.opcode == "fusion" for i in every),
+                  **ops_per_step(comps, entry), **step_cost(costs))
+    if top:
+        counts["heaviest_ops"] = heaviest_ops(costs, top)
+    return counts
 
 
 def step_ops(comps: dict[str, list[Instruction]], entry: str | None) -> Iterator[tuple[str, Instruction, int]]:
@@ -148,22 +152,38 @@ def ops_per_step(comps: dict[str, list[Instruction]], entry: str | None) -> dict
     return totals if seen else {k: None for k in totals}
 
 
-def step_cost(comps: dict[str, list[Instruction]], entry: str | None) -> dict:
-    """FLOPs and bytes of memory traffic of one step (`step_ops`), counted at kernel boundaries:
-    each op reads its operands and writes its result, except that a scatter or
-    dynamic-update-slice (alone or as a fusion's root) writes only its update in place, and a
-    gather or slice of an operand reads only what it returns. FLOPs: 2 per multiply-add of
-    the dots (and GEMM library calls), 1 per element of elementwise arithmetic and per reduced
-    element. None without a loop."""
-    flops = traffic = 0
-    seen = False
+def op_costs(comps: dict[str, list[Instruction]], entry: str | None) -> dict[str, dict] | None:
+    """{op name: its op code, type, executions, bytes and FLOPs per step} of every op of a step
+    (`step_ops`), counted at kernel boundaries: each op reads its operands and writes its result,
+    except that a scatter or dynamic-update-slice (alone or as a fusion's root) writes only its
+    update in place, and a gather or slice of an operand reads only what it returns. FLOPs: 2 per
+    multiply-add of the dots (and GEMM library calls), 1 per element of elementwise arithmetic and
+    per reduced element. None without a loop."""
+    shapes = {name: {i.name: i.type for i in body} for name, body in comps.items()}
+    rows, seen = {}, False
     for comp, ins, times in step_ops(comps, entry):
         seen = True
-        if times > 0:
-            shapes = {i.name: i.type for i in comps[comp]}
-            traffic += times * _op_bytes(ins, shapes, comps)
-            flops += times * _op_flops(ins, shapes, comps)
-    return dict(step_flops=flops if seen else None, step_bytes=traffic if seen else None)
+        if times <= 0:
+            continue
+        where = re.search(r'op_name="([^"]*)"', ins.line)
+        row = rows.setdefault(ins.name, dict(op=ins.opcode, type=ins.type.split("{")[0][:60], times=0, bytes=0,
+                                             flops=0, name=where.group(1)[-90:] if where else ""))
+        row["times"] += times
+        row["bytes"] += times * _op_bytes(ins, shapes[comp], comps)
+        row["flops"] += times * _op_flops(ins, shapes[comp], comps, shapes)
+    return rows if seen else None
+
+
+def step_cost(costs: dict[str, dict] | None) -> dict:
+    """FLOPs and bytes of memory traffic of one step: the sums of `op_costs` (None without a loop)."""
+    if costs is None:
+        return dict(step_flops=None, step_bytes=None)
+    return dict(step_flops=sum(r["flops"] for r in costs.values()), step_bytes=sum(r["bytes"] for r in costs.values()))
+
+
+def heaviest_ops(costs: dict[str, dict] | None, top: int = 15) -> list[dict]:
+    """The `top` ops of `op_costs` by bytes of traffic per step."""
+    return sorted((costs or {}).values(), key=lambda r: -r["bytes"])[:top]
 
 
 def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[Instruction]]) -> int:
@@ -213,11 +233,11 @@ def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[In
     return read + written
 
 
-def _op_flops(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[Instruction]]) -> int:
-    if ins.opcode == "fusion" and ins.attr("calls") in comps:
-        body = comps[ins.attr("calls")]
-        inner = {i.name: i.type for i in body}
-        return sum(_op_flops(i, inner, comps) for i in body if i.opcode not in FREE)
+def _op_flops(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[Instruction]],
+              all_shapes: dict[str, dict[str, str]]) -> int:
+    fused = ins.attr("calls") if ins.opcode == "fusion" else None
+    if fused in comps:
+        return sum(_op_flops(i, all_shapes[fused], comps, all_shapes) for i in comps[fused] if i.opcode not in FREE)
     out = math.prod(type_dims(ins.type))
     if ins.opcode == "dot" or (ins.opcode == "custom-call" and "gemm" in ins.attrs):
         m = re.search(r'lhs_contracting_dim(?:s|ensions)"?[=:]\s*[{\[]([^}\]]*)[}\]]', ins.attrs)
@@ -254,20 +274,3 @@ PEAKS = {
     "H100": dict(name="H100 SXM", fp32_flop_s=67e12, tf32_flop_s=494.7e12, bytes_s=3.35e12),
     "H200": dict(name="H200 SXM", fp32_flop_s=67e12, tf32_flop_s=494.7e12, bytes_s=4.8e12),
 }
-
-
-def heaviest_ops(text: str, top: int = 15) -> list[dict]:
-    """The `top` ops of a step by bytes of traffic (`step_cost`'s count, times executions), with
-    their FLOPs, executions per step and JAX's name for them (the op_name metadata)."""
-    comps, entry = parse_module(text)
-    rows = {}
-    for comp, ins, times in step_ops(comps, entry):
-        if times > 0:
-            shapes = {i.name: i.type for i in comps[comp]}
-            where = re.search(r'op_name="([^"]*)"', ins.line)
-            row = rows.setdefault(ins.name, dict(op=ins.opcode, type=ins.type.split("{")[0][:60], times=0,
-                                                 bytes=0, flops=0, name=where.group(1)[-90:] if where else ""))
-            row["times"] += times
-            row["bytes"] += times * _op_bytes(ins, shapes, comps)
-            row["flops"] += times * _op_flops(ins, shapes, comps)
-    return sorted(rows.values(), key=lambda r: -r["bytes"])[:top]

@@ -95,4 +95,4 @@ def test_a_gpu_gemm_call_counts_its_product_not_its_workspace():
     gemm = hlo_stats.Instruction(line)
     shapes = {"%a": "f32[64,400]{1,0}", "%b": "f32[400,300]{1,0}"}
     assert hlo_stats._op_bytes(gemm, shapes, {}) == (64 * 400 + 400 * 300 + 64 * 300) * 4
-    assert hlo_stats._op_flops(gemm, shapes, {}) == 2 * 64 * 300 * 400
+    assert hlo_stats._op_flops(gemm, shapes, {}, {}) == 2 * 64 * 300 * 400
