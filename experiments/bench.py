@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gzip
 import json
 import os
 import platform
@@ -316,13 +317,18 @@ def print_trace_summary(summary: dict | None) -> None:
         print(f"        {k['per_step']:8.1f} x/step {k['us_per_step']:9.1f} us/step  {k['name']}", flush=True)
 
 
-def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None) -> dict:
+def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo_path: str | None = None) -> dict:
     """Compile seconds, the compiled chunk's HLO instruction count, and its best ms per env step;
-    with `profile_dir`, also a summary of one more chunk's device trace (`device_trace_summary`)."""
+    with `profile_dir`, also a summary of one more chunk's device trace (`device_trace_summary`);
+    with `hlo_path`, the compiled chunk's HLO text is written there (gzipped)."""
     state = trainer.init(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
     compiled = trainer._chunk.lower(state, trainer.problems).compile()
     compile_s = time.perf_counter() - t0
+    if hlo_path:
+        os.makedirs(os.path.dirname(hlo_path) or ".", exist_ok=True)
+        with gzip.open(hlo_path, "wt") as f:
+            f.write(compiled.as_text())
     state, _ = compiled(state, trainer.problems)          # warm up (and leave the all-zero first chunk)
     best = float("inf")
     for _ in range(repeats):
@@ -344,10 +350,11 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None) -> 
 
 def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
                overrides: Sequence[str] = (), profile_dir: str | None = None,
-               cells_alone: int | None = None) -> list[dict]:
+               cells_alone: int | None = None, hlo_path: str | None = None) -> list[dict]:
     """The grid of (map, method) cells as one program against each cell's own program, side by side.
     `profile_dir`: also a device-trace summary of the grid's chunk. `cells_alone`: time only the
-    first that many cells on their own (the sum of all is then estimated from their mean)."""
+    first that many cells on their own (the sum of all is then estimated from their mean).
+    `hlo_path`: also write the grid program's HLO text there (gzipped)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.train import GridTrainer, make_train
 
@@ -365,7 +372,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
 
     print(f"grid padding: {grid.padding}", flush=True)
     report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
-                **_chunk_timing(grid, profile_dir=profile_dir)))
+                **_chunk_timing(grid, profile_dir=profile_dir, hlo_path=hlo_path)))
     print_trace_summary(rows[0]["trace"])
     del grid
     for c in cells[:cells_alone]:
@@ -425,6 +432,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_grid.add_argument("--cells-alone", type=int, default=None, metavar="N",
                         help="time only the first N cells on their own (default all; 0: the grid alone)")
     p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one grid chunk")
+    p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled grid program as gzipped "
+                        "HLO text (DIR/grid_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     if args.what == "train":
@@ -538,7 +547,8 @@ def _main_grid(args) -> int:
         profile = args.profile and os.path.join(args.profile, name)
         rows += [dict(variant=name, overrides=sets, **r) for r in
                  bench_grid(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
-                            args.cells_alone if i == 0 else 0)]
+                            args.cells_alone if i == 0 else 0,
+                            args.hlo and os.path.join(args.hlo, f"grid_{name}.hlo.txt.gz"))]
     grids = [r for r in rows if r["program"] == "grid"]
     for r in grids[1:] if len(grids) > 1 else []:
         r["time_vs_base"] = r["ms_per_step"] / grids[0]["ms_per_step"]

@@ -274,3 +274,44 @@ PEAKS = {
     "H100": dict(name="H100 SXM", fp32_flop_s=67e12, tf32_flop_s=494.7e12, bytes_s=3.35e12),
     "H200": dict(name="H200 SXM", fp32_flop_s=67e12, tf32_flop_s=494.7e12, bytes_s=4.8e12),
 }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
+    text (`bench train --hlo`, `bench grid --hlo`; `.gz` read as gzip), per element-step."""
+    import argparse
+    import gzip
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m experiments.hlo_stats", description=main.__doc__)
+    parser.add_argument("file", help="HLO text of a compiled chunk (gzipped if it ends in .gz)")
+    parser.add_argument("--elements", type=int, default=1, help="seeds or grid elements the program batches "
+                        "(the per-element numbers divide by it; default 1)")
+    parser.add_argument("--top", type=int, default=15, help="how many of the heaviest ops to list (default 15)")
+    args = parser.parse_args(argv)
+    try:
+        with (gzip.open if args.file.endswith(".gz") else open)(args.file, "rt") as f:
+            text = f.read()
+    except (OSError, EOFError) as err:
+        print(f"error: {args.file}: {err}", file=sys.stderr)
+        return 2
+    if args.elements < 1:
+        print("error: --elements takes a positive integer", file=sys.stderr)
+        return 2
+    counts = hlo_counts(text, top=args.top)
+    print(f"{args.file}: {counts['hlo_ops']:,} HLO ops, {counts['fusions']:,} fusions")
+    if counts["step_bytes"] is None:
+        print("no loop over steps found: no per-step cost")
+        return 0
+    print(f"per step: {counts['ops_per_step']:,} ops ({counts['copies_per_step']:,} copies, "
+          f"{counts['library_calls_per_step']:,} library calls, {counts['host_syncs_per_step']:,} host round trips)")
+    print(f"per element-step: {counts['step_flops'] / args.elements / 1e6:.1f} MFLOP, "
+          f"{counts['step_bytes'] / args.elements / 2 ** 20:.1f} MiB")
+    for r in counts.get("heaviest_ops", []):
+        print(f"  {r['bytes'] / args.elements / 2 ** 20:8.2f} MiB {r['flops'] / args.elements / 1e6:8.2f} MFLOP "
+              f"x{r['times']:<4} {r['op']:<20} {r['type'][:40]:<40} {r['name']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

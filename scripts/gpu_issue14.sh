@@ -7,6 +7,8 @@
 #                                         # (MJX's while loop), the unrolled solver loops, and those with the sparse
 #                                         # factorisation
 #   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
+#   (gridprof and mini also bring back each grid program's GPU HLO, $OUT/hlo.tar.gz, for
+#    `python -m experiments.hlo_stats hlo/grid_VARIANT.hlo.txt.gz --elements 96` here)
 #   bash scripts/gpu_issue14.sh session2  # cmdbuf, then train (the second command of a device window)
 #   bash scripts/gpu_issue14.sh mini 330  # little device time left: the paper grid, one cell, the unrolled loops
 #   bash scripts/gpu_issue14.sh cmdbuf    # the paper grid with XLA command buffers (CUDA graphs) over loops and
@@ -35,8 +37,8 @@ case $stage in
            --json $OUT/grid_paper_8.json ;;
   gridprof) run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone ${CELLS:-2} --variant "$OLD1217" --variant "$UNROLL" --variant "$UNROLL_LS" --variant "$UNROLL_SPARSE" \
-           --profile /tmp/gprof \
-           --json $OUT/gridprof_paper_8.json ;;
+           --profile /tmp/gprof --hlo /tmp/hlo \
+           --json $OUT/gridprof_paper_8.json; tar czf $OUT/hlo.tar.gz -C /tmp hlo ;;
   train) run train --map point_maze --method ldsc --seeds 96 --steps 50 --variant "$LEGACY" \
            --profile /tmp/prof --json $OUT/train_96.json ;;
   env)   run env --map point_maze --batch 64,1024 --steps 100 --variant "$LEGACY" --variant "$OLD1217" \
@@ -47,7 +49,8 @@ case $stage in
            run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone 0 --variant "$UNROLL" --json $OUT/grid_cmdbuf_8.json ;;
   mini)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
-           --cells-alone 1 --variant "$UNROLL" --variant "$UNROLL_LS" --json $OUT/grid_mini.json ;;
+           --cells-alone 1 --variant "$UNROLL" --variant "$UNROLL_LS" --hlo /tmp/hlo --json $OUT/grid_mini.json
+         tar czf $OUT/hlo.tar.gz -C /tmp hlo ;;
   session2) bash $0 cmdbuf ${CMDBUF_S:-300}; bash $0 train ${TRAIN_S:-240} ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
            CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;

@@ -96,3 +96,17 @@ def test_a_gpu_gemm_call_counts_its_product_not_its_workspace():
     shapes = {"%a": "f32[64,400]{1,0}", "%b": "f32[400,300]{1,0}"}
     assert hlo_stats._op_bytes(gemm, shapes, {}) == (64 * 400 + 400 * 300 + 64 * 300) * 4
     assert hlo_stats._op_flops(gemm, shapes, {}, {}) == 2 * 64 * 300 * 400
+
+
+def test_the_command_line_reads_a_gzipped_program_per_element(chunk_text, tmp_path, capsys):
+    import gzip
+    path = tmp_path / "chunk.hlo.txt.gz"
+    with gzip.open(path, "wt") as f:
+        f.write(chunk_text)
+    cost = hlo_stats.hlo_counts(chunk_text)
+    assert hlo_stats.main([str(path), "--elements", "2", "--top", "3"]) == 0
+    out = capsys.readouterr().out
+    assert f"per element-step: {cost['step_flops'] / 2 / 1e6:.1f} MFLOP" in out
+    assert sum(line.startswith("  ") and " MiB " in line for line in out.splitlines()) == 3   # the heaviest ops
+    assert hlo_stats.main([str(tmp_path / "missing.hlo.txt")]) == 2
+    assert "missing.hlo.txt" in capsys.readouterr().err
