@@ -52,8 +52,8 @@ def _device_name() -> str:
 
 def _host() -> str:
     """The host's processor and core count (the backend line names JAX's devices)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{_cpu_model()}, {cores} cores"
+    from ldsc_jax.runs.sweep import usable_cores
+    return f"{_cpu_model()}, {usable_cores()} cores"
 
 
 def _cpu_model() -> str:

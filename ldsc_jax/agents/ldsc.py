@@ -170,7 +170,12 @@ def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
 
 def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
     """The subgoal tree for `env`: a file, a shipped tree's name, or (None) the map's shipped tree."""
-    return load_tree(resolve_tree_path(path, env.name), map_subgoals(env), expected_map=env.name)
+    return load_map_tree(env.spec, path)
+
+
+def load_map_tree(spec, path: str | None) -> SubgoalTree:
+    """`load_env_tree` from the map's spec alone (`envs_mjx.load_spec`), without building its physics."""
+    return load_tree(resolve_tree_path(path, spec.name), MapSubgoals.from_spec(spec), expected_map=spec.name)
 
 
 class LDSC:

@@ -25,7 +25,7 @@ import numpy as np
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict
-from ldsc_jax.agents.ldsc import load_env_tree
+from ldsc_jax.agents.ldsc import load_map_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
@@ -142,7 +142,12 @@ def default_jobs(runs: int) -> int:
     process keeps busy and whose memory it preallocates."""
     if jax.default_backend() != "cpu" or jax.process_count() > 1:
         return 1
-    return max(1, min(runs, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+    return max(1, min(runs, usable_cores()))
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, devices: int | None) -> dict[str, Any]:
@@ -185,7 +190,7 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
             continue
         spec = run_spec(sweep, map_name)
         config = with_schedule_budget(run_config(sweep, map_name, method), spec)
-        tasks = len(load_env_tree(envs_mjx.make(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
+        tasks = len(load_map_tree(envs_mjx.load_spec(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
         key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), dataclasses.asdict(config.physics),
                           tasks], sort_keys=True, default=str)
         groups.setdefault(key, []).append(i)
