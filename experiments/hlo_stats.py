@@ -220,16 +220,27 @@ def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[In
             written += type_bytes(inner[out.operands[IN_PLACE[out.opcode]]].type)
         else:
             written += type_bytes(out.type)
+    def sliced(name):            # bytes read of `name` if only slicing ops read it (through bitcasts), else None
+        total = 0
+        for u in users.get(name, []):
+            if u.opcode == "bitcast":
+                inner_read = sliced(u.name)
+                if inner_read is None:
+                    return None
+                total += inner_read
+            elif u.opcode in SLICING and u.operands[0] == name:
+                total += type_bytes(u.type)
+            else:
+                return None
+        return total if users.get(name) else None
+
     read = 0
     for k, operand in enumerate(ins.operands):
         p = params.get(k)
         if p in in_place:
             continue
-        consumers = users.get(p, [])
-        if consumers and all(u.opcode in SLICING and u.operands[0] == p for u in consumers):
-            read += min(size(operand), sum(type_bytes(u.type) for u in consumers))
-        else:
-            read += size(operand)
+        part = sliced(p)
+        read += size(operand) if part is None else min(size(operand), part)
     return read + written
 
 

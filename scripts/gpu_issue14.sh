@@ -6,7 +6,8 @@
 #   bash scripts/gpu_issue14.sh gridprof  # the paper grid with a device-trace summary, beside the 12-17 physics
 #                                         # (MJX's while loop), the unrolled solver loops, and those with the sparse
 #                                         # factorisation
-#   bash scripts/gpu_issue14.sh session   # gridprof, wide and env in one command (about 9.5 minutes)
+#   bash scripts/gpu_issue14.sh session   # gridprof, wide, env and probe in one command (about 9.5 minutes)
+#   bash scripts/gpu_issue14.sh probe 40  # scripts/learner_update_probe.py: how the learners' write-back fuses
 #   (gridprof and mini also bring back each grid program's GPU HLO, $OUT/hlo.tar.gz, for
 #    `python -m experiments.hlo_stats hlo/grid_VARIANT.hlo.txt.gz --elements 96` here)
 #   bash scripts/gpu_issue14.sh session2  # cmdbuf, then train (the second command of a device window)
@@ -51,9 +52,12 @@ case $stage in
   mini)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone 1 --variant "$UNROLL" --variant "$UNROLL_LS" --hlo /tmp/hlo --json $OUT/grid_mini.json
          tar czf $OUT/hlo.tar.gz -C /tmp hlo ;;
+  probe) timeout $budget python3 scripts/learner_update_probe.py --elements 96 --steps 50 \
+           2>&1 | grep -v -i warp | tee -a $OUT/env.log ;;
   session2) bash $0 cmdbuf ${CMDBUF_S:-300}; bash $0 train ${TRAIN_S:-240} ;;
   session) # one command for a short device window: gridprof, then wide, then env, each cut at its share
-           CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100} ;;
+           CELLS=${CELLS:-2} bash $0 gridprof ${GRID_S:-330}; bash $0 wide ${WIDE_S:-150}; bash $0 env ${ENV_S:-100}
+           bash $0 probe ${PROBE_S:-40} ;;
   *) echo "unknown stage $stage"; exit 2 ;;
 esac
 ls -la $OUT
