@@ -259,8 +259,7 @@ def print_roofline(row: dict) -> None:
                  f"{r['fraction_of_fp32_peak']:.0%} of FP32 (bound {r['fp32_bound_ms']:.2f} ms/step)")
     print(text, flush=True)
     for op in row.get("heaviest_ops", [])[:8]:
-        print(f"      {op['bytes'] / row['elements_per_device'] / 2 ** 20:7.2f} MiB {op['times']:4d}x {op['op']:>12} {op['type']:<34} "
-              f"{op['name'][-70:]}", flush=True)
+        print("    " + hlo_stats.describe_op(op, row["elements_per_device"]), flush=True)
 
 
 def _cost_per_seed_step(compiled, seeds: int) -> dict:

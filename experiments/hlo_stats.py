@@ -220,6 +220,7 @@ def _op_bytes(ins: Instruction, shapes: dict[str, str], comps: dict[str, list[In
             written += type_bytes(inner[out.operands[IN_PLACE[out.opcode]]].type)
         else:
             written += type_bytes(out.type)
+
     def sliced(name):            # bytes read of `name` if only slicing ops read it (through bitcasts), else None
         total = 0
         for u in users.get(name, []):
@@ -287,6 +288,13 @@ PEAKS = {
 }
 
 
+def describe_op(row: dict, elements: int = 1) -> str:
+    """One line for a row of `op_costs`: its MiB and MFLOP per element-step, executions per step,
+    op code, type and JAX's name for it."""
+    return (f"{row['bytes'] / elements / 2 ** 20:8.2f} MiB {row['flops'] / elements / 1e6:8.2f} MFLOP "
+            f"x{row['times']:<4} {row['op']:<12} {row['type'][:40]:<40} {row['name'][-70:]}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
     text (`bench train --hlo`, `bench grid --hlo`; `.gz` read as gzip), per element-step."""
@@ -300,14 +308,14 @@ def main(argv: list[str] | None = None) -> int:
                         "(the per-element numbers divide by it; default 1)")
     parser.add_argument("--top", type=int, default=15, help="how many of the heaviest ops to list (default 15)")
     args = parser.parse_args(argv)
+    if args.elements < 1:
+        print("error: --elements takes a positive integer", file=sys.stderr)
+        return 2
     try:
         with (gzip.open if args.file.endswith(".gz") else open)(args.file, "rt") as f:
             text = f.read()
     except (OSError, EOFError) as err:
         print(f"error: {args.file}: {err}", file=sys.stderr)
-        return 2
-    if args.elements < 1:
-        print("error: --elements takes a positive integer", file=sys.stderr)
         return 2
     counts = hlo_counts(text, top=args.top)
     print(f"{args.file}: {counts['hlo_ops']:,} HLO ops, {counts['fusions']:,} fusions")
@@ -319,8 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"per element-step: {counts['step_flops'] / args.elements / 1e6:.1f} MFLOP, "
           f"{counts['step_bytes'] / args.elements / 2 ** 20:.1f} MiB")
     for r in counts.get("heaviest_ops", []):
-        print(f"  {r['bytes'] / args.elements / 2 ** 20:8.2f} MiB {r['flops'] / args.elements / 1e6:8.2f} MFLOP "
-              f"x{r['times']:<4} {r['op']:<20} {r['type'][:40]:<40} {r['name']}")
+        print("  " + describe_op(r, args.elements))
     return 0
 
 

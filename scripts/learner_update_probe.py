@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, ".")
-from experiments import hlo_stats  # noqa: E402
+from experiments import hlo_stats
 
 G, O, K, A, B, BATCH = 4, 5, 2, 402, 300, 64
 B1, B2, LR, EPS, TAU = 0.9, 0.999, 1e-3, 1e-8, 0.01
@@ -101,9 +99,9 @@ def main(argv=None) -> int:
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args(argv)
     n, key = args.elements, jax.random.PRNGKey(0)
-    gi = jax.random.randint(key, (n, K), 0, G).at[:, 1].set(0)
+    g = jax.random.randint(key, (n,), 0, G)
+    gi = jnp.stack([g, g], 1)                  # the running option's subgoal, twice
     oi = jnp.stack([jax.random.randint(jax.random.fold_in(key, 1), (n,), 1, O), jnp.zeros(n, jnp.int32)], 1)
-    gi = gi.at[:, 1].set(gi[:, 0])
     keep = jax.random.bernoulli(jax.random.fold_in(key, 2), 0.9, (n, K))
     x = jax.random.normal(jax.random.fold_in(key, 3), (n, BATCH, A))
     pass_bytes = K * A * B * 4                 # one pass over an element's K learners of this layer

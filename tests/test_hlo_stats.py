@@ -56,7 +56,6 @@ def test_step_bytes_count_in_place_writes_and_gathers_at_their_size(chunk_text):
     assert 3 * (8 * 16 + 16 * 16) * 4 <= cost["step_bytes"] < 32 * 1024
 
 
-
 def test_a_gather_through_a_reshape_reads_only_its_rows():
     def chunk(table, idx):
         def step(acc, i):
@@ -66,6 +65,7 @@ def test_a_gather_through_a_reshape_reads_only_its_rows():
     cost = hlo_stats.hlo_counts(_compiled_text(chunk, jnp.ones((100, 1000, 16)), jnp.arange(4)))
     # 4 rows of 16 floats out of a 6.4 MB table (a bitcast inside the fusion feeds the gather)
     assert 4 * 16 * 4 <= cost["step_bytes"] < 1024
+
 
 def test_ops_per_step_counts_a_loop_body_its_trip_count_times():
     def chunk(x):

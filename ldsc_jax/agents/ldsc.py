@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs_mjx.layout import MapSpec
 from envs_mjx.point_robot import EnvState, MazeParams, Padding, PointMazeEnv
 from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
@@ -173,7 +174,7 @@ def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
     return load_map_tree(env.spec, path)
 
 
-def load_map_tree(spec, path: str | None) -> SubgoalTree:
+def load_map_tree(spec: MapSpec, path: str | None) -> SubgoalTree:
     """`load_env_tree` from the map's spec alone (`envs_mjx.load_spec`), without building its physics."""
     return load_tree(resolve_tree_path(path, spec.name), MapSubgoals.from_spec(spec), expected_map=spec.name)
 
