@@ -167,9 +167,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
         compiled = trainer._chunk.lower(state, trainer.problems).compile()
         hlo = compiled.as_text()
         if hlo_dir:
-            os.makedirs(hlo_dir, exist_ok=True)
-            with open(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), "w") as f:
-                f.write(hlo)
+            _save_hlo(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), hlo)
         # The compiled chunk alone: train_chunk also does the structural work some seed asked for
         # (classifier fits, new options), timed separately below.
         t0 = time.perf_counter()
@@ -316,6 +314,13 @@ def print_trace_summary(summary: dict | None) -> None:
         print(f"        {k['per_step']:8.1f} x/step {k['us_per_step']:9.1f} us/step  {k['name']}", flush=True)
 
 
+def _save_hlo(path: str, text: str) -> None:
+    """A compiled program's HLO text at `path` (gzipped if it ends in .gz), its folder made."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    with (gzip.open if path.endswith(".gz") else open)(path, "wt") as f:
+        f.write(text)
+
+
 def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo_path: str | None = None) -> dict:
     """Compile seconds, the compiled chunk's HLO instruction count, and its best ms per env step;
     with `profile_dir`, also a summary of one more chunk's device trace (`device_trace_summary`);
@@ -325,9 +330,7 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
     compiled = trainer._chunk.lower(state, trainer.problems).compile()
     compile_s = time.perf_counter() - t0
     if hlo_path:
-        os.makedirs(os.path.dirname(hlo_path) or ".", exist_ok=True)
-        with gzip.open(hlo_path, "wt") as f:
-            f.write(compiled.as_text())
+        _save_hlo(hlo_path, compiled.as_text())
     state, _ = compiled(state, trainer.problems)          # warm up (and leave the all-zero first chunk)
     best = float("inf")
     for _ in range(repeats):
