@@ -178,14 +178,15 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     bar = _progress(progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
+    counts = to_host((state.episodes, state.env_steps))      # one fetch each time the state changes
     while True:
-        finished |= _finished_groups(state, frozen, groups, finished, spec, chunk)
+        finished |= _finished_groups(counts, frozen, groups, finished, spec, chunk)
         active = ~np.isin(groups, list(finished))
         if not active.any():
             break
         if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
             return {"interrupted": True, "chunk": chunk}
-        episodes, steps = _progress_of(state, frozen, active)
+        episodes, steps = _progress_of(counts, frozen, active)
         t0, compiled_before = time.perf_counter(), trainer.compile_s
         state, log = trainer.train_chunk(state, None if active.all() else active)
         jax.block_until_ready(state.env_steps)
@@ -194,6 +195,7 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
         chunk += 1
         done_chunks += 1
         state = frozen.after_chunk(state, chunk, desc)
+        counts = to_host((state.episodes, state.env_steps))
         rows = [r for r in frozen.keep_rows(log.rows()) if active[r["seed"]]]
         for r in rows:
             r["chunk"] = chunk
@@ -201,13 +203,13 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
         eval_row = None
         if chunk % spec.eval_every == 0:
             ev = frozen.blank(evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), spec.eval_episodes))
-            eval_row = dict(chunk=chunk, env_steps=steps + spec.chunk_steps, episodes=to_host(state.episodes).tolist(),
+            eval_row = dict(chunk=chunk, env_steps=steps + spec.chunk_steps, episodes=counts[0].tolist(),
                             **ev)
             _append(out / "evals.jsonl", [eval_row], ckpt)
         loggers.write_chunk(rows, eval_row, steps + spec.chunk_steps, active)
         if chunk % spec.checkpoint_every == 0:
             save()
-        episodes, steps = _progress_of(state, frozen, active)
+        episodes, steps = _progress_of(counts, frozen, active)
         if episodes is None:
             continue
         recent = [r["success"] for r in rows]
@@ -226,7 +228,7 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     final = frozen.blank(evaluate(trainer, state, jax.random.fold_in(eval_key, 0), spec.eval_episodes))
     if chunk not in ckpt.all_steps():
         save()
-    episodes, env_steps = to_host((state.episodes, state.env_steps))
+    episodes, env_steps = counts
     loggers.write_final(final, int(env_steps.max()))
     job.final_state = state
     summary = dict(map=job.map, method=job.method, seeds=trainer.n_seeds, devices=trainer.devices,
@@ -247,20 +249,23 @@ def _alive(frozen: FrozenSeeds, n: int) -> np.ndarray:
     return np.array([s not in frozen.at for s in range(n)], dtype=bool)
 
 
-def _progress_of(state, frozen: FrozenSeeds, among: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
-    """(episodes of each seed that is not frozen (of `among`), env steps per seed); None once all are frozen."""
-    episodes, env_steps = to_host((state.episodes, state.env_steps))
+def _progress_of(counts: tuple[np.ndarray, np.ndarray], frozen: FrozenSeeds,
+                 among: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
+    """From the host's (episodes, env steps) of every seed: (episodes of each seed that is
+    not frozen (of `among`), env steps per seed); None once all are frozen."""
+    episodes, env_steps = counts
     alive = _alive(frozen, len(episodes))
     if among is not None:
         alive &= among
     return (episodes[alive] if alive.any() else None), int(env_steps[alive].max() if alive.any() else env_steps.max())
 
 
-def _finished_groups(state, frozen: FrozenSeeds, groups: np.ndarray, finished: dict[int, int], spec: RunSpec,
-                     chunk: int) -> dict[int, int]:
-    """The groups that reach their budget at `chunk`: every seed that is not frozen has
-    `spec.episodes` episodes, or `spec.max_steps` env steps (or every seed is frozen)."""
-    episodes, env_steps = to_host((state.episodes, state.env_steps))
+def _finished_groups(counts: tuple[np.ndarray, np.ndarray], frozen: FrozenSeeds, groups: np.ndarray,
+                     finished: dict[int, int], spec: RunSpec, chunk: int) -> dict[int, int]:
+    """The groups that reach their budget at `chunk` (from the host's (episodes, env steps)):
+    every seed that is not frozen has `spec.episodes` episodes, or `spec.max_steps` env steps
+    (or every seed is frozen)."""
+    episodes, env_steps = counts
     alive = _alive(frozen, len(episodes))
     out = {}
     for g in np.unique(groups):
