@@ -4,6 +4,7 @@
     python -m experiments.bench env --map four_rooms --batch 64 --variant cg:physics.solver=CG   # side by side
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
+    python -m experiments.bench train --map far_key --seeds 5 --variant ... --rounds 6   # interleaved medians
     python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
     python -m experiments.bench grid ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
 
@@ -151,69 +152,116 @@ def _new_option_on_seed_0(trainer, state):
 def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: int,
                 overrides: Sequence[str] = (), tree: str | None = None,
                 profile_dir: str | None = None, hlo_dir: str | None = None,
-                devices: int | None = None) -> list[dict]:
+                devices: int | None = None, variants: Sequence[tuple[str, Sequence[str]]] = (("base", ()),),
+                rounds: int = 0) -> list[dict]:
+    """One row per (seed count, variant): the compiled chunk's ms per env step and the rest
+    (see the module's docstring); each variant's overrides go on top of `overrides`. With
+    `rounds`, every variant's chunk is then timed `rounds` more times, interleaved (each round
+    times every variant once, starting one further along each round), and each row gets its
+    median and best (`median_ms_per_step`, `best_ms_per_step`, `rounds_ms_per_step`)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-    from ldsc_jax.train import make_train
 
-    config = apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), overrides)
     rows = []
     for seeds in seed_counts:
-        trainer = make_train(config, seeds, chunk_steps=steps, devices=devices)
-        state = trainer.init(jax.random.PRNGKey(0))
-        t0 = time.perf_counter()
-        state, _ = trainer.train_chunk(state)
-        jax.block_until_ready(state.env_steps)
-        compile_s = time.perf_counter() - t0
-        compiled = trainer._chunk.lower(state, trainer.problems).compile()
-        hlo = compiled.as_text()
-        if hlo_dir:
-            _save_hlo(os.path.join(hlo_dir, f"{method}_{seeds}.hlo.txt"), hlo)
-        # The compiled chunk alone: train_chunk also does the structural work some seed asked for
-        # (classifier fits, new options), timed separately below.
+        timed = []
+        for name, sets in variants:
+            config = apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), [*overrides, *sets])
+            tag = f"{method}_{seeds}" + (f"_{name}" if name != variants[0][0] else "")   # its profile and HLO files
+            row, chunk_seconds = _train_row(config, seeds, steps, tag, profile_dir, hlo_dir, devices, keep=rounds > 0)
+            rows.append(dict(variant=name, overrides=list(sets), **row))
+            timed.append((rows[-1], chunk_seconds))
+        for (row, _), seconds in zip(timed, _interleaved([t for _, t in timed], rounds) if rounds else ()):
+            per_step = [t / steps * 1e3 for t in seconds]
+            row.update(rounds_ms_per_step=per_step, median_ms_per_step=float(np.median(per_step)),
+                       best_ms_per_step=min(per_step))
+        del timed                                   # the kept states
+    return rows
+
+
+def _interleaved(timers: Sequence[Callable[[], float]], rounds: int) -> list[list[float]]:
+    """Each timer's seconds over `rounds` rounds; round r calls every timer once, from timer r mod n on."""
+    seconds = [[] for _ in timers]
+    for r in range(rounds if timers else 0):
+        for i in range(len(timers)):
+            k = (r + i) % len(timers)
+            seconds[k].append(timers[k]())
+    return seconds
+
+
+def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None, hlo_dir: str | None,
+               devices: int | None, keep: bool) -> tuple[dict, Callable[[], float] | None]:
+    """One seed count's row (its trace in profile_dir/tag, its HLO in hlo_dir/tag.hlo.txt); with
+    `keep`, also a function that trains one more chunk on the row's state and returns its
+    seconds (the state's structural work done after, untimed)."""
+    from ldsc_jax.train import make_train
+
+    method = config.method
+    trainer = make_train(config, seeds, chunk_steps=steps, devices=devices)
+    state = trainer.init(jax.random.PRNGKey(0))
+    t0 = time.perf_counter()
+    state, _ = trainer.train_chunk(state)
+    jax.block_until_ready(state.env_steps)
+    compile_s = time.perf_counter() - t0
+    compiled = trainer._chunk.lower(state, trainer.problems).compile()
+    hlo = compiled.as_text()
+    if hlo_dir:
+        _save_hlo(os.path.join(hlo_dir, f"{tag}.hlo.txt"), hlo)
+    # The compiled chunk alone: train_chunk also does the structural work some seed asked for
+    # (classifier fits, new options), timed separately below.
+    t0 = time.perf_counter()
+    state, _ = trainer._chunk(state, trainer.problems)
+    jax.block_until_ready(state.env_steps)
+    dt = time.perf_counter() - t0
+    state = trainer.structural(state)
+    trace = None
+    if profile_dir:
+        trace_dir = os.path.join(profile_dir, tag)
+        with jax.profiler.trace(trace_dir):
+            state, _ = trainer._chunk(state, trainer.problems)
+            jax.block_until_ready(state.env_steps)
+        trace = device_trace_summary(trace_dir, steps)
+    new_option_ms = None
+    if trainer._fill is not None and trainer.agent.O > 1:
+        # The structural work of one new option (its data and first DDPG steps), one seed's.
+        pending = _new_option_on_seed_0(trainer, jax.tree.map(jnp.copy, state) if keep else state)   # it donates
+        _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s), trainer.problems), pending, repeats=2)
+        new_option_ms = fill_s * 1e3
+    env_fn, _, _ = env_programs(trainer.env, seeds, steps)
+    _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
+    stats = jax.devices()[0].memory_stats() or {}
+    row = dict(map=trainer.env.name, method=method, seeds=seeds, devices=trainer.devices, steps=steps,
+               env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
+               peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
+               bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
+               new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
+               **_hlo_counts(hlo),
+               trace=trace)
+    _add_roofline(row, seeds // trainer.devices)
+    mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
+    print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
+          f"{row['env_steps_per_s']:>10,.0f} env steps/s | "
+          f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
+          f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
+          + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
+          + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
+          + _step_ops_text(row)
+          + (f" | XLA's estimate {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} "
+             "MiB per seed-step" if row["flops_per_seed_step"] else ""), flush=True)
+    print_roofline(row)
+    print_trace_summary(trace)
+    if not keep:
+        return row, None
+
+    def one_more_chunk() -> float:
+        nonlocal state
         t0 = time.perf_counter()
         state, _ = trainer._chunk(state, trainer.problems)
         jax.block_until_ready(state.env_steps)
-        dt = time.perf_counter() - t0
+        seconds = time.perf_counter() - t0
         state = trainer.structural(state)
-        trace = None
-        if profile_dir:
-            trace_dir = os.path.join(profile_dir, f"{method}_{seeds}")
-            with jax.profiler.trace(trace_dir):
-                state, _ = trainer._chunk(state, trainer.problems)
-                jax.block_until_ready(state.env_steps)
-            trace = device_trace_summary(trace_dir, steps)
-        new_option_ms = None
-        if trainer._fill is not None and trainer.agent.O > 1:
-            # The structural work of one new option (its data and first DDPG steps), one seed's.
-            pending = _new_option_on_seed_0(trainer, state)
-            _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s), trainer.problems), pending, repeats=2)
-            new_option_ms = fill_s * 1e3
-        env_fn, _, _ = env_programs(trainer.env, seeds, steps)
-        _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
-        stats = jax.devices()[0].memory_stats() or {}
-        row = dict(map=trainer.env.name, method=method, seeds=seeds, devices=trainer.devices, steps=steps,
-                   env_steps_per_s=seeds * steps / dt, ms_per_step=dt / steps * 1e3, compile_s=compile_s,
-                   peak_memory_mib=stats.get("peak_bytes_in_use", 0) / 2 ** 20 or None,
-                   bare_env_steps_per_s=seeds * steps / env_t, env_time_fraction=env_t / dt,
-                   new_option_ms=new_option_ms, device=_device_name(), **_cost_per_seed_step(compiled, seeds),
-                   **_hlo_counts(hlo),
-                   trace=trace)
-        _add_roofline(row, seeds // trainer.devices)
-        rows.append(row)
-        mem = f"{row['peak_memory_mib']:,.0f} MiB" if row["peak_memory_mib"] else "n/a"
-        print(f"{method:>13} {trainer.env.name:>10} seeds {seeds:>5} on {trainer.devices} device(s): "
-              f"{row['env_steps_per_s']:>10,.0f} env steps/s | "
-              f"{row['ms_per_step']:7.2f} ms/step | env alone {row['bare_env_steps_per_s']:>11,.0f} steps/s "
-              f"({row['env_time_fraction']:.1%} of the step) | compile {compile_s:.1f}s | peak {mem}"
-              + (f" | new option {new_option_ms:.0f} ms" if new_option_ms is not None else "")
-              + f" | {row['hlo_ops']:,} HLO ops, {row['fusions']:,} fusions"
-              + _step_ops_text(row)
-              + (f" | XLA's estimate {row['flops_per_seed_step'] / 1e6:.1f} MFLOP, {row['bytes_per_seed_step'] / 2**20:.1f} "
-                 "MiB per seed-step" if row["flops_per_seed_step"] else ""), flush=True)
-        print_roofline(row)
-        print_trace_summary(trace)
-        del state
-    return rows
+        return seconds
+
+    return row, one_more_chunk
 
 
 def _hlo_counts(text: str) -> dict:
@@ -418,9 +466,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_train.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
                          help="also time this variant (overrides on top of --set) side by side in the same "
                               "process; the first row of each seed count is the baseline of the ratios")
+    p_train.add_argument("--rounds", type=int, default=0, metavar="N",
+                         help="then time every variant's chunk N more times, interleaved (each round times each "
+                              "variant once), and compare the medians: ratios that a busy host's drift cannot bias "
+                              "(default 0: one chunk each; every variant's state is then kept at once)")
     p_train.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count")
-    p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count")
+    p_train.add_argument("--profile", metavar="DIR", help="also write a jax.profiler trace of one chunk per seed count and "
+                         "variant (DIR/METHOD_SEEDS[_VARIANT])")
+    p_train.add_argument("--hlo", metavar="DIR", help="also write the compiled chunk's HLO text per seed count and "
+                         "variant (DIR/METHOD_SEEDS[_VARIANT].hlo.txt)")
     from experiments.cli import add_device_args
     add_device_args(p_train)
     p_grid = sub.add_parser("grid", help="the grid of (map, method) cells as one program against each cell alone")
@@ -493,8 +547,9 @@ def _main_train(args) -> int:
     try:
         devices = device_args(args)
         counts = [int(b) for b in args.seeds.split(",") if b]
-        if not counts or min(counts) < 1 or args.steps < 1:
-            raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer")
+        if not counts or min(counts) < 1 or args.steps < 1 or args.rounds < 0:
+            raise ValueError("--seeds takes positive integers separated by commas, --steps a positive integer, "
+                             "--rounds a non-negative one")
         validate_config(apply_overrides(ExperimentConfig(method=args.method, map=args.map, tree=args.tree), args.set))
     except (BadInput, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
@@ -502,17 +557,18 @@ def _main_train(args) -> int:
     announce_backend()
     print(f"host {_host()}")
     variants = [("base", [])] + [_variant(v) for v in args.variant]
-    rows = []
-    for name, sets in variants:
-        for row in bench_train(args.map, args.method, counts, args.steps, [*args.set, *sets], args.tree,
-                               args.profile, args.hlo, devices):
-            rows.append(dict(variant=name, overrides=sets, **row))
-    if len(variants) > 1:
+    rows = bench_train(args.map, args.method, counts, args.steps, args.set, args.tree, args.profile, args.hlo,
+                       devices, variants, args.rounds)
+    if len(variants) > 1 or args.rounds:
+        # With rounds, the ratios are of the interleaved rounds' medians.
+        key = "median_ms_per_step" if args.rounds else "ms_per_step"
         for seeds in counts:
             base = next(r for r in rows if r["seeds"] == seeds)
             for r in (r for r in rows if r["seeds"] == seeds):
-                r["time_vs_base"] = r["ms_per_step"] / base["ms_per_step"]
-                print(f"  seeds {seeds:>4} {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step "
+                r["time_vs_base"] = r[key] / base[key]
+                spread = (f" median of {args.rounds} interleaved rounds (best {r['best_ms_per_step']:.2f})"
+                          if args.rounds else "")
+                print(f"  seeds {seeds:>4} {r['variant']:>14}: {r[key]:7.2f} ms/step{spread} "
                       f"({r['time_vs_base']:.2f}x base) {';'.join(r['overrides'])}")
     if args.json:
         with open(args.json, "w") as f:

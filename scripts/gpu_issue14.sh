@@ -12,6 +12,7 @@
 #    `python -m experiments.hlo_stats hlo/grid_VARIANT.hlo.txt.gz --elements 96` here)
 #   bash scripts/gpu_issue14.sh session2  # cmdbuf, then train (the second command of a device window)
 #   bash scripts/gpu_issue14.sh mini 330  # little device time left: the paper grid, one cell, the unrolled loops
+#   bash scripts/gpu_issue14.sh tiny 150  # least device time: the paper grid alone and with the line search unrolled
 #   bash scripts/gpu_issue14.sh cmdbuf    # the paper grid with XLA command buffers (CUDA graphs) over loops and
 #                                         # conditionals, today's physics and the unrolled loops
 #   bash scripts/gpu_issue14.sh train   # full step at 96 seeds: today's physics vs the 12-17 physics, kernels/step
@@ -51,6 +52,9 @@ case $stage in
            --cells-alone 0 --variant "$UNROLL" --json $OUT/grid_cmdbuf_8.json ;;
   mini)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
            --cells-alone 1 --variant "$UNROLL" --variant "$UNROLL_LS" --hlo /tmp/hlo --json $OUT/grid_mini.json
+         tar czf $OUT/hlo.tar.gz -C /tmp hlo ;;
+  tiny)  run grid --maps point_maze,four_rooms,e_maze,tunnel --methods ldsc,dsc,ddpg --seeds 8 --steps 50 \
+           --cells-alone 0 --variant "$UNROLL_LS" --hlo /tmp/hlo --json $OUT/grid_tiny.json
          tar czf $OUT/hlo.tar.gz -C /tmp hlo ;;
   probe) timeout $budget python3 scripts/learner_update_probe.py --elements 96 --steps 50 \
            2>&1 | grep -v -i warp | tee -a $OUT/env.log ;;

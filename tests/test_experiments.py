@@ -311,15 +311,32 @@ def test_inspect_works_without_the_original_files(tmp_path, capsys):
     assert "map room" in capsys.readouterr().out
 
 
+def test_bench_rounds_interleave_the_variants_and_rotate_who_goes_first():
+    from experiments.bench import _interleaved
+    calls = []
+    timers = [lambda i=i: calls.append(i) or 0.5 * i for i in range(3)]
+    assert _interleaved(timers, 3) == [[0.0] * 3, [0.5] * 3, [1.0] * 3]
+    assert calls == [0, 1, 2, 1, 2, 0, 2, 0, 1]
+
+
 def test_train_bench_reports_rates_and_rejects_bad_input(tmp_path, capsys):
     from experiments import bench
     args = ["train", "--map", str(DATA / "tiny_room.toml"), "--tree", str(DATA / "tiny_room_tree.json"),
             "--seeds", "2", "--steps", "20", "--json", str(tmp_path / "b.json")] + sum((["--set", o] for o in SMALL), [])
-    assert bench.main(args) == 0
-    row = json.loads((tmp_path / "b.json").read_text())[0]
+    # The same settings again as a variant (its programs are shared), both timed in 3 interleaved rounds.
+    assert bench.main(args + ["--variant", "again:", "--rounds", "3", "--hlo", str(tmp_path / "hlo")]) == 0
+    row, again = json.loads((tmp_path / "b.json").read_text())
     assert row["seeds"] == 2 and row["env_steps_per_s"] > 0 and row["bare_env_steps_per_s"] > row["env_steps_per_s"]
     assert 0 < row["env_time_fraction"] < 1 and row["new_option_ms"] > 0
+    assert (row["variant"], again["variant"], again["overrides"]) == ("base", "again", [])
+    for r in (row, again):
+        assert len(r["rounds_ms_per_step"]) == 3 and min(r["rounds_ms_per_step"]) == r["best_ms_per_step"] > 0
+        assert r["best_ms_per_step"] <= r["median_ms_per_step"] <= max(r["rounds_ms_per_step"])
+    assert row["time_vs_base"] == 1.0 and again["time_vs_base"] == again["median_ms_per_step"] / row["median_ms_per_step"]
+    assert sorted(p.name for p in (tmp_path / "hlo").iterdir()) == ["ldsc_2.hlo.txt", "ldsc_2_again.hlo.txt"]
+    assert "median of 3 interleaved rounds" in capsys.readouterr().out
     assert bench.main(["train", "--seeds", "0"]) == 2
+    assert bench.main(["train", "--rounds", "-1"]) == 2
     assert bench.main(["train", "--method", "ppo"]) == 2
     assert bench.main(["train", "--map", str(DATA / "tiny_room.toml")]) == 2   # no shipped tree for it
-    assert capsys.readouterr().err.count("error:") == 3
+    assert capsys.readouterr().err.count("error:") == 4
