@@ -206,13 +206,19 @@ def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None
     hlo = compiled.as_text()
     if hlo_dir:
         _save_hlo(os.path.join(hlo_dir, f"{tag}.hlo.txt"), hlo)
-    # The compiled chunk alone: train_chunk also does the structural work some seed asked for
-    # (classifier fits, new options), timed separately below.
-    t0 = time.perf_counter()
-    state, _ = trainer._chunk(state, trainer.problems)
-    jax.block_until_ready(state.env_steps)
-    dt = time.perf_counter() - t0
-    state = trainer.structural(state)
+
+    def one_more_chunk() -> float:
+        # The compiled chunk alone: train_chunk also does the structural work some seed asked
+        # for (classifier fits, new options), done here after the clock and timed below.
+        nonlocal state
+        t0 = time.perf_counter()
+        state, _ = trainer._chunk(state, trainer.problems)
+        jax.block_until_ready(state.env_steps)
+        seconds = time.perf_counter() - t0
+        state = trainer.structural(state)
+        return seconds
+
+    dt = one_more_chunk()
     trace = None
     if profile_dir:
         trace_dir = os.path.join(profile_dir, tag)
@@ -249,19 +255,7 @@ def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None
              "MiB per seed-step" if row["flops_per_seed_step"] else ""), flush=True)
     print_roofline(row)
     print_trace_summary(trace)
-    if not keep:
-        return row, None
-
-    def one_more_chunk() -> float:
-        nonlocal state
-        t0 = time.perf_counter()
-        state, _ = trainer._chunk(state, trainer.problems)
-        jax.block_until_ready(state.env_steps)
-        seconds = time.perf_counter() - t0
-        state = trainer.structural(state)
-        return seconds
-
-    return row, one_more_chunk
+    return row, one_more_chunk if keep else None
 
 
 def _hlo_counts(text: str) -> dict:
