@@ -170,10 +170,11 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
             row, chunk_seconds = _train_row(config, seeds, steps, tag, profile_dir, hlo_dir, devices, keep=rounds > 0)
             rows.append(dict(variant=name, overrides=list(sets), **row))
             timed.append((rows[-1], chunk_seconds))
-        for (row, _), seconds in zip(timed, _interleaved([t for _, t in timed], rounds) if rounds else ()):
-            per_step = [t / steps * 1e3 for t in seconds]
-            row.update(rounds_ms_per_step=per_step, median_ms_per_step=float(np.median(per_step)),
-                       best_ms_per_step=min(per_step))
+        if rounds:
+            for (row, _), seconds in zip(timed, _interleaved([t for _, t in timed], rounds)):
+                per_step = [t / steps * 1e3 for t in seconds]
+                row.update(rounds_ms_per_step=per_step, median_ms_per_step=float(np.median(per_step)),
+                           best_ms_per_step=min(per_step))
         del timed                                   # the kept states
     return rows
 
@@ -181,7 +182,7 @@ def bench_train(map_name: str, method: str, seed_counts: Sequence[int], steps: i
 def _interleaved(timers: Sequence[Callable[[], float]], rounds: int) -> list[list[float]]:
     """Each timer's seconds over `rounds` rounds; round r calls every timer once, from timer r mod n on."""
     seconds = [[] for _ in timers]
-    for r in range(rounds if timers else 0):
+    for r in range(rounds):
         for i in range(len(timers)):
             k = (r + i) % len(timers)
             seconds[k].append(timers[k]())
