@@ -40,7 +40,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="starting settings: quick (CPU, about 5 min on 2 cores) or paper (Table I grid, GPU); default quick")
+                   help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I grid, GPU) or paper-cpu "
+                        "(Table I on a 2-core CPU: [64, 64] DDPG networks, seeds 2026-2033, many hours); default quick")
     p.add_argument("--config", metavar="FILE", help="JSON file with SweepConfig fields (applied after the preset)")
     p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")
     p.add_argument("--methods", type=_csv, help=f"comma-separated methods from {', '.join(METHODS)}")

@@ -83,6 +83,14 @@ PRESETS = {
                          methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
                          episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
                          checkpoint_every=10, overrides=()),
+    # The paper's grid as a 2-core CPU can train it (docs/ALGORITHM.md, "Table I on the CPU"): the
+    # Point Maze evidence's [64, 64] DDPG networks and evaluation cadence, seeds never used for tuning,
+    # every run its own process (two at once, one pinned to each core).
+    "paper-cpu": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
+                             methods=("ldsc", "dsc", "ddpg", "option_critic"), seeds=8, episodes=500,
+                             episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=50,
+                             eval_episodes=10, checkpoint_every=5, base_seed=2026,
+                             overrides=("ddpg.hidden=[64,64]",), grid=False),
 }
 
 
@@ -148,6 +156,16 @@ def default_jobs(runs: int) -> int:
 def usable_cores() -> int:
     """The CPU cores this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _pin_to_core(counter, cores: tuple[int, ...]) -> None:
+    """A worker's initializer: pin this process to the next of `cores` (before JAX starts its
+    thread pools), so that runs side by side do not contend for one core."""
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    if hasattr(os, "sched_setaffinity") and len(cores) > 1:
+        os.sched_setaffinity(0, {cores[index % len(cores)]})
 
 
 def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, devices: int | None) -> dict[str, Any]:
@@ -253,14 +271,20 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
     if jobs <= 1:
         for i, (config, spec, run_dir, resuming, desc, devs) in pending:
             summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
+            if is_primary_process():
+                write_results(out, sweep)          # a partial table is already a table
     else:
         # Spawned, not forked: JAX's runtime threads do not survive a fork.
-        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool, \
+        context = multiprocessing.get_context("spawn")
+        cores = tuple(sorted(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else ()
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_pin_to_core,
+                                                    initargs=(context.Value("i", 0), cores)) as pool, \
                 interrupt_signals():
             futures = {pool.submit(_run_cell, *cell): i for i, cell in pending}
             try:
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
+                    write_results(out, sweep)      # a partial table is already a table
             except (Interrupted, KeyboardInterrupt):
                 for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
                     child.terminate()
