@@ -3,7 +3,7 @@
     python scripts/ab_table.py [LABEL=]RUN_DIR [...] [--json FILE]
 
 One row per run: its label (default: the folder's name), method, map, seeds, the final greedy success rate
-over seeds (mean, std, 95% t-interval, per seed), the last-50-episode training success and the
+over seeds (mean, std, 95% bootstrap interval, per seed), the last-50-episode training success and the
 training wall time. What docs/RESULTS.md's A/B tables are made with.
 """
 
@@ -33,7 +33,7 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         seeds = f"{r['seeds']} ({r['base_seed']})"
         lines.append(f"| {r['name']} | {r['method_name']} | {seeds} | {r['success_mean']:.1f} ± {r['success_std']:.1f} | "
-                     f"± {r['success_ci95']:.1f} | {r['greedy_per_seed']} | {r['train_success_last_mean']:.1f} ± "
+                     f"{r['success_ci_low']:.0f}-{r['success_ci_high']:.0f} | {r['greedy_per_seed']} | {r['train_success_last_mean']:.1f} ± "
                      f"{r['train_success_last_std']:.1f} | {round(r['wall_s'])} |")
     return "\n".join(lines)
 

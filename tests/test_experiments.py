@@ -62,9 +62,61 @@ def test_sweep_writes_runs_table_and_plots(finished_sweep):
     table = (out / "results.md").read_text()
     assert "| tiny_room | ldsc |" in table and "| tiny_room | dsc |" in table
     csv_rows = (out / "results.csv").read_text().splitlines()
-    assert csv_rows[0].startswith("map,method,seeds,eval_episodes,success_mean,success_std,success_ci95")
+    assert csv_rows[0].startswith("map,method,seeds,eval_episodes,success_mean,success_std,success_ci_low,"
+                                  "success_ci_high,success_iqm")
     assert "train_success_last_mean" in csv_rows[0] and len(csv_rows) == 3
     assert (out / "reward_curves.png").stat().st_size > 5000
+
+
+def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
+    # Two maps whose runs end at different chunks, one after the other: before the second starts,
+    # the table already holds the first run's row and names the run still to come.
+    template = dict(seeds=2, episodes_per_seed=[4, 6], env_steps_per_seed=400, train_wall_s=1.0, compile_s=2.0,
+                    final_eval=dict(success_rate=[1.0, 0.0], steps=[20, 60], eval_episodes=1))
+    episodes = "".join(json.dumps(dict(seed=s, episode=e, success=e > 1, episode_return=-10.0 * e)) + "\n"
+                       for s in range(2) for e in range(4))
+    two_maps = tiny_sweep(maps=(str(DATA / "tiny_room.toml"), str(DATA / "two_task_room.toml")), methods=("ddpg",),
+                          tree=None, episodes_per_map=(("two_task_room", 8),), grid=False)
+    seen = []
+
+    def fake_run(config, spec, run_dir, **kw):
+        table = tmp_path / "s" / "results.md"
+        seen.append(table.read_text() if table.exists() else None)
+        run_dir.mkdir(parents=True)
+        summary = dict(template, map=Path(config.map).stem, method=config.method, chunks=spec.episodes)
+        (run_dir / "episodes.jsonl").write_text(episodes)
+        (run_dir / "summary.json").write_text(json.dumps(summary))
+        return summary
+
+    monkeypatch.setattr(sweep_lib, "run", fake_run)
+    sweep_lib.sweep_run(two_maps, tmp_path / "s", progress=False, jobs=1)
+    assert seen[0] is None
+    assert "| tiny_room | ddpg |" in seen[1] and "| two_task_room |" not in seen[1]
+    assert "Not finished yet (1 of 2 runs): two_task_room/ddpg." in seen[1]
+    final = (tmp_path / "s" / "results.md").read_text()
+    assert "| two_task_room | ddpg |" in final and "Not finished yet" not in final
+    assert final.startswith("Settings: 2 seeds per run (seeds 0-1, vmapped); budget 4 training episodes per seed "
+                            "(two_task_room 8)")
+
+
+def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
+    paper, cpu = sweep_lib.PRESETS["paper"], sweep_lib.PRESETS["paper-cpu"]
+    assert cpu.maps == paper.maps and set(cpu.methods) == set(paper.methods) == {"ldsc", "dsc", "ddpg", "option_critic"}
+    assert (cpu.seeds, cpu.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
+    assert (cpu.eval_episodes, cpu.base_seed, cpu.grid) == (10, 2026, False)
+    assert cpu.overrides == ("ddpg.hidden=[64,64]",)
+    config = sweep_lib.run_config(cpu, "point_maze", "ldsc")
+    assert tuple(config.agent.ddpg.hidden) == (64, 64) and config.agent.replay_capacity == ExperimentConfig().agent.replay_capacity
+    sweep_lib.validate(cpu)
+
+
+def test_improvement_table_compares_ldsc_with_each_method_of_its_map():
+    def fake(method, success):
+        return dict(map="m", method=method, summary=dict(final_eval=dict(success_rate=success)), episodes=[])
+    lines = sweep_lib.improvement_table([fake("ldsc", [1.0, 1.0, 0.5]), fake("dsc", [0.0, 0.5, 0.5]),
+                                         fake("ddpg", [None, 1.0, 1.0])])
+    assert "| m | dsc | 0.89 (" in "\n".join(lines)            # pairs: 3 + 3 + (1 + 0.5 + 0.5 tie) of 9 -> 8/9
+    assert "| m | ddpg | 0.33 (" in "\n".join(lines)           # a frozen seed (None) left out: 2 of 6 pairs win
 
 
 def test_runs_of_another_format_are_refused_with_exit_2(finished_sweep, tmp_path, capsys):
@@ -264,9 +316,10 @@ def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
 
 def test_reward_curve_statistics():
     episodes = [{"seed": s, "episode_return": float(r)} for s in range(2) for r in ([-10] * 5 if s == 0 else [-20] * 5)]
-    x, mean, half = sweep_lib.reward_curves(episodes, seeds=2, window=2)
+    x, mean, low, high = sweep_lib.reward_curves(episodes, seeds=2, window=2)
     np.testing.assert_allclose(mean, -15.0)
-    np.testing.assert_allclose(half, 1.96 * np.std([-10, -20], ddof=1) / np.sqrt(2))
+    np.testing.assert_allclose(low, -20.0)          # two seeds: the bootstrap band spans them
+    np.testing.assert_allclose(high, -10.0)
     assert len(x) == 4
 
 

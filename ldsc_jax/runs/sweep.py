@@ -3,9 +3,10 @@ the runs go side by side in worker processes.
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
-OUT/results.csv (Table I: success rate, completion time, average reward, wall-clock; mean
-and standard deviation over seeds) and OUT/reward_curves.png (mean and 95% interval over
-seeds, one panel per map, one line per method).
+OUT/results.csv (Table I: success rate, completion time, average reward, wall-clock; mean,
+standard deviation, bootstrap interval and IQM over seeds; the probability that LDSC improves
+on each method), rewritten as each run finishes, and OUT/reward_curves.png (mean and 95%
+bootstrap band over seeds, one panel per map, one line per method).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_co
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
-from ldsc_jax.stats import summarize
+from ldsc_jax.stats import (BOOTSTRAP_REPS, bootstrap_band, improvement_interval, probability_of_improvement,
+                            summarize)
 from ldsc_jax.train import make_train
 
 PAPER = {  # Table I of the paper: success rate %, time
@@ -338,14 +340,19 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int 
         sr, st, rw, ts = summarize(success), summarize(steps), summarize(returns), summarize(train_success)
         rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
                          eval_episodes=ev.get("eval_episodes"),
-                         success_mean=sr["mean"], success_std=sr["std"], success_ci95=sr["ci95"],
-                         steps_mean=st["mean"], steps_std=st["std"], steps_ci95=st["ci95"],
+                         success_mean=sr["mean"], success_std=sr["std"], success_ci_low=sr["ci_low"],
+                         success_ci_high=sr["ci_high"], success_iqm=sr["iqm"],
+                         success_per_seed=" ".join("-" if not np.isfinite(v) else f"{v:.0f}" for v in success),
+                         steps_mean=st["mean"], steps_std=st["std"], steps_ci_low=st["ci_low"],
+                         steps_ci_high=st["ci_high"],
                          sim_seconds_mean=st["mean"] * step_seconds, sim_seconds_std=st["std"] * step_seconds,
                          train_success_last_mean=ts["mean"], train_success_last_std=ts["std"],
+                         train_success_last_iqm=ts["iqm"],
                          avg_reward_mean=rw["mean"], avg_reward_std=rw["std"],
                          episodes_to_90_mean=np.nanmean(to90) if np.isfinite(to90).any() else float("nan"),
                          seeds_reaching_90=int(np.isfinite(to90).sum()),
                          episodes=int(min(r["summary"]["episodes_per_seed"])),
+                         episodes_max=int(max(r["summary"]["episodes_per_seed"])),
                          env_steps_per_seed=r["summary"]["env_steps_per_seed"],
                          frozen_seeds=len(frozen),
                          wall_s=r["summary"]["train_wall_s"], compile_s=r["summary"].get("compile_s", float("nan"))))
@@ -353,6 +360,8 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int 
 
 
 def write_results(out: Path, sweep: SweepConfig) -> None:
+    """OUT/results.md, results.csv and reward_curves.png from the runs that have finished so far
+    (a partial sweep's table lists the runs still to come)."""
     runs = load_runs(out, sweep)
     if not runs:
         return
@@ -361,34 +370,87 @@ def write_results(out: Path, sweep: SweepConfig) -> None:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    lines = ["| map | method | greedy success % (95% CI) | completion time (steps) | training success, last 50 % | "
-             "average reward | episodes to 90% (seeds) | episodes | env steps / seed | training wall (s) | compile (s) | "
-             "paper success % | paper time |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = settings_lines(sweep) + [
+        "", "| map | method | greedy success % (95% CI) | IQM | per seed | completion time (steps) | "
+        "training success, last 50 % | average reward | episodes to 90% (seeds) | episodes per seed | "
+        "env steps / seed | training wall (s) | compile (s) | paper success % | paper time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
         to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
-        ci = f" ({r['success_mean'] - r['success_ci95']:.0f}-{r['success_mean'] + r['success_ci95']:.0f})" \
-            if np.isfinite(r["success_ci95"]) else ""
+        ci = f" ({r['success_ci_low']:.0f}-{r['success_ci_high']:.0f})" if np.isfinite(r["success_ci_low"]) else ""
         frozen = f" ({r['frozen_seeds']} of {r['seeds']} seeds frozen: NaN)" if r["frozen_seeds"] else ""
+        episodes = str(r["episodes"]) if r["episodes"] == r["episodes_max"] else f"{r['episodes']}-{r['episodes_max']}"
         lines.append(f"| {r['map']} | {r['method']}{frozen} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
+                     f"{r['success_iqm']:.1f} | {r['success_per_seed']} | "
                      f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['train_success_last_mean']:.1f} ± "
                      f"{r['train_success_last_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
-                     f"{to90} | {r['episodes']} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | "
+                     f"{to90} | {episodes} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | "
                      f"{paper[0]} | {paper[1]} |")
     n_eval = rows[0]["eval_episodes"]
-    lines += ["", f"Seeds per run: {rows[0]['seeds']}. Greedy success and completion time come from the final "
-              f"greedy evaluation ({n_eval or '?'} episodes per seed and task; failed episodes count as the time "
-              "limit); ± is the standard deviation over seeds and the brackets the 95% t-interval of the mean; "
-              "training success is each seed's last 50 training episodes (exploring); average reward is the "
-              "mean training-episode return; training wall is the time spent in training chunks and compile "
-              "the seconds spent compiling them (every restart's); episodes to 90% is the first training episode at which the last "
-              "10 episodes' success rate reaches 90%, averaged over the seeds that got there (their count in "
-              "brackets). Paper columns: Table I of the LDSC paper; its 'Time (s)' is not defined there (some "
-              "of its values exceed the 1,000-step limit), so it is not comparable with ours."]
+    lines += ["", f"Greedy success and completion time come from the final greedy evaluation ({n_eval or '?'} "
+              "episodes per seed and task; failed episodes count as the time limit). ± is the standard deviation "
+              "over seeds; the brackets are the 95% percentile interval of the mean by stratified bootstrap over "
+              f"seeds ({BOOTSTRAP_REPS:,} resamples); IQM is the interquartile mean over seeds (Agarwal et al., "
+              "NeurIPS 2021, as in `rliable`); per seed lists each seed's greedy success %. Training success is "
+              "each seed's last 50 training episodes (exploring); average reward is the mean training-episode "
+              "return; episodes to 90% is the first training episode at which the last 10 episodes' success rate "
+              "reaches 90%, averaged over the seeds that got there (their count in brackets); episodes per seed is "
+              "the range over seeds (a run stops once its slowest seed has its budget, so faster seeds have "
+              "more). Training wall is the time spent in training chunks and compile the seconds spent compiling "
+              "them (every restart's). Paper columns: Table I of the LDSC paper; its 'Time (s)' is not defined "
+              "there (some of its values exceed the 1,000-step limit), so it is not comparable with ours."]
+    lines += improvement_table(runs)
     lines += task_table(runs)
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in grid(sweep)
+               if not (out / Path(m).stem / label / "summary.json").exists()]
+    if missing:
+        lines += ["", f"Not finished yet ({len(missing)} of {len(grid(sweep))} runs): {', '.join(missing)}."]
+    write_atomic(out / "results.md", "\n".join(lines) + "\n")
     plot_curves(runs, out / "reward_curves.png")
+
+
+def settings_lines(sweep: SweepConfig) -> list[str]:
+    """The results file's header: what every run of the sweep shares."""
+    per_map = ", ".join(f"{Path(m).stem} {n}" for m, n in sweep.episodes_per_map)
+    budget = f"{sweep.episodes} training episodes per seed" + (f" ({per_map})" if per_map else "")
+    seeds = f"seeds {sweep.base_seed}-{sweep.base_seed + sweep.seeds - 1}" if sweep.seeds > 1 else f"seed {sweep.base_seed}"
+    overrides = ", ".join(f"`{o}`" for o in sweep.overrides) or "none (the defaults as they ship)"
+    return [f"Settings: {sweep.seeds} seeds per run ({seeds}, vmapped); budget {budget}: a run stops once its "
+            f"slowest seed has finished them, or after {sweep.max_steps:,} env steps per seed; {sweep.chunk_steps} "
+            f"env steps per chunk, a greedy evaluation of {sweep.eval_episodes} episodes per seed every "
+            f"{sweep.eval_every} chunks and at the end. Settings changed from the defaults: {overrides}."]
+
+
+def improvement_table(runs: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines of the probability that LDSC improves on each other method of its map (final
+    greedy success per seed and task), with its 95% interval by independent stratified bootstrap."""
+    lines = []
+    for map_name in dict.fromkeys(r["map"] for r in runs):
+        here = {r["method"]: r for r in runs if r["map"] == map_name}
+        if "ldsc" not in here:
+            continue
+        for label, other in here.items():
+            if label == "ldsc":
+                continue
+            x, y = success_scores(here["ldsc"]), success_scores(other)
+            if x.shape[1] != y.shape[1]:
+                continue                       # a baseline without the tree's tasks
+            low, high = improvement_interval(x, y)
+            lines.append(f"| {map_name} | {label} | {probability_of_improvement(x, y):.2f} ({low:.2f}-{high:.2f}) |")
+    if not lines:
+        return []
+    return ["", "Probability that LDSC improves on a method (P(X > Y) + P(X = Y) / 2 for a seed of LDSC and a seed "
+            "of the other method, final greedy success; 95% interval by independent stratified bootstrap):", "",
+            "| map | against | P(LDSC better) (95% CI) |", "|---|---|---|", *lines]
+
+
+def success_scores(run: dict[str, Any]) -> np.ndarray:
+    """[seeds, tasks] final greedy success % of a run (one task unless its tree has several);
+    frozen seeds are NaN, which the estimators leave out."""
+    ev = run["summary"]["final_eval"]
+    columns = [t["success_rate"] for t in ev["by_task"]] if "by_task" in ev else [ev["success_rate"]]
+    return 100 * np.array([[np.nan if v is None else v for v in col] for col in columns], float).T
 
 
 def task_table(runs: list[dict[str, Any]]) -> list[str]:
@@ -397,33 +459,37 @@ def task_table(runs: list[dict[str, Any]]) -> list[str]:
     if not multi:
         return []
     lines = ["", "Per task (final greedy evaluation; success means one of the task's plans was followed to the goal):",
-             "", "| map | method | task | instruction | success rate % | completion time (steps) | "
-             "episodes of the task to 90% (seeds) |", "|---|---|---|---|---|---|---|"]
+             "", "| map | method | task | instruction | success rate % (95% CI) | IQM | completion time (steps) | "
+             "episodes of the task to 90% (seeds) |", "|---|---|---|---|---|---|---|---|"]
     for r in multi:
         seeds = r["summary"]["seeds"]
         for t in r["summary"]["final_eval"]["by_task"]:
-            success, steps = np.array(t["success_rate"], float) * 100, np.array(t["steps"], float)
+            success = summarize(100 * np.array([np.nan if v is None else v for v in t["success_rate"]], float))
+            steps = np.array([np.nan if v is None else v for v in t["steps"]], float)
             own = [e for e in r["episodes"] if e.get("task", 0) == t["task"]]
             to90 = np.array([episodes_to(own, s) for s in range(seeds)])
             reach = "never" if not np.isfinite(to90).any() else f"{np.nanmean(to90):.0f} ({np.isfinite(to90).sum()})"
             lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
-                         f"{np.nanmean(success):.1f} ± {np.nanstd(success):.1f} | {np.nanmean(steps):.0f} ± "
+                         f"{success['mean']:.1f} ± {success['std']:.1f} ({success['ci_low']:.0f}-"
+                         f"{success['ci_high']:.0f}) | {success['iqm']:.1f} | {np.nanmean(steps):.0f} ± "
                          f"{np.nanstd(steps):.0f} | "
                          f"{reach} |")
     return lines
 
 
-def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(episode index, mean, 95% half-width) of the moving-average return over seeds."""
+def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                            np.ndarray]:
+    """(episode index, mean, low, high) of the moving-average return over seeds: the mean and its
+    95% interval by bootstrap over seeds, up to the episode count of the seed with fewest."""
     per_seed = [np.array([e["episode_return"] for e in episodes if e["seed"] == s]) for s in range(seeds)]
-    n = min(len(x) for x in per_seed)
+    per_seed = [x for x in per_seed if len(x)]           # a frozen seed has no rows
+    n = min((len(x) for x in per_seed), default=0)
     if n == 0:
-        return np.zeros(0), np.zeros(0), np.zeros(0)
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
     smooth = np.stack([np.convolve(x[:n], np.ones(window) / window, mode="valid") if n >= window else x[:n]
                        for x in per_seed])
-    mean = smooth.mean(0)
-    half = 1.96 * smooth.std(0, ddof=1) / np.sqrt(seeds) if seeds > 1 else np.zeros_like(mean)
-    return np.arange(len(mean)), mean, half
+    mean, low, high = bootstrap_band(smooth)
+    return np.arange(len(mean)), mean, low, high
 
 
 def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
@@ -435,9 +501,9 @@ def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.4), squeeze=False)
     for ax, map_name in zip(axes[0], maps):
         for r in (r for r in runs if r["map"] == map_name):
-            x, mean, half = reward_curves(r["episodes"], r["summary"]["seeds"])
+            x, mean, low, high = reward_curves(r["episodes"], r["summary"]["seeds"])
             ax.plot(x, mean, label=r["method"])
-            ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+            ax.fill_between(x, low, high, alpha=0.25)
         ax.set_title(map_name)
         ax.set_xlabel("episode")
         ax.set_ylabel("episode return")
