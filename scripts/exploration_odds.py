@@ -5,7 +5,7 @@ Each episode runs a freshly initialised DDPG actor (its own random weights, as a
 global option starts) with the Ornstein-Uhlenbeck exploration noise of the default config,
 for the map's time limit, and records which subgoal flags got set (a flag needs its
 prerequisites, so `door` on a lock-and-key map means key, then door). Used to choose the quick
-sweep's map (docs/RESULTS.md, "Session 8").
+sweep's map (docs/RESULTS.md, "The quick sweep").
 
     python scripts/exploration_odds.py key_room far_key
     python scripts/exploration_odds.py far_key --start 11,4     # from the key: the second leg alone
