@@ -1,6 +1,6 @@
 """The quick preset (far_key LDSC, 5 seeds, [64, 64]): two chunks of 500 steps to warm up, then
 the best and median ms per step of 4 more; the state after the warm-up hashed (equal hashes:
-bitwise the same training). Session 14, XLA CPU flags; run by xla_cpu_flags_repeats.sh."""
+bitwise the same training) under each XLA CPU flag setting; run by xla_cpu_flags_repeats.sh."""
 import sys, time, hashlib, os
 import numpy as np, jax, jax.numpy as jnp
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
