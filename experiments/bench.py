@@ -17,7 +17,7 @@ print the roofline of the measured step and the ops that move the most bytes.
 `grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
 `--variant` times the grid again with other settings, `--profile` summarises a device trace of
-the grid's chunk (events per stream and the kernels that take the most device time per step).
+the grid's chunk (events per stream and the kernels that take the most GPU time per step).
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -318,8 +318,8 @@ def _cost_per_seed_step(compiled, seeds: int) -> dict:
 
 
 def device_trace_summary(trace_dir: str, steps: int, top: int = 25) -> dict | None:
-    """Per env step, from the device planes of a jax.profiler trace: events per line, device time
-    per line, and the `top` kernel names by device time (digits folded, so that the copies of one
+    """Per env step, from the device planes of a jax.profiler trace: events per line, kernel time
+    per line, and the `top` kernel names by kernel time (digits folded, so that the copies of one
     fusion count together) with their count. None when the trace has no device plane (CPU)."""
     import collections
     import glob

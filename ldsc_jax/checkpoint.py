@@ -34,7 +34,7 @@ from ldsc_jax.agents.methods import get_method
 from ldsc_jax.tree import resolve_tree_path
 
 # The layout of a run's files (config.json, the checkpoint's state and meta). Format 1 (no
-# "format" key) is every run written before the learning fixes of issue 13: its state has other
+# "format" key) is every run written before this state layout existed: its state has other
 # fields, so it cannot be resumed or inspected. Format 2 has this state and a flat config (the
 # experiment's fields among the agent's), which `config_from_dict` reads.
 RUN_FORMAT = 3

@@ -58,7 +58,7 @@ class LDSCConfig:
     global_noise_every_step: bool = True  # the subgoal's global noise scale decays on every step of any of its
                                      # options (DSC's execute_option_in_mdp); False: only while it acts
     global_actor_waits: bool = True  # a global option's actor takes no step before its subgoal is first chosen
-                                     # (its critic learns from the start; DSC: both do; docs/RESULTS.md, session 11)
+                                     # (its critic learns from the start; DSC: both do; docs/RESULTS.md, "Point Maze")
     global_actor_wait_hits: int = 0  # with global_actor_waits: goal-option hits before the actor steps (gestation: all;
                                      # 0: until its subgoal is first chosen)
     # Several tasks (instructions) in one tree file: which task each episode trains on.

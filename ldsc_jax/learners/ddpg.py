@@ -44,7 +44,7 @@ class DDPGConfig:
     eps_min: float = 0.0
     action_l2: float = 0.0  # actor loss += action_l2 * mean(mu(s)^2) (HER's DDPG uses 1.0; DSC has none)
     preact_l2: float = 0.01  # actor loss += preact_l2 * mean(z(s)^2), z the pre-tanh output (keeps tanh
-                             # unsaturated; DSC has none; docs/RESULTS.md, session 11)
+                             # unsaturated; DSC has none; docs/RESULTS.md, "Point Maze")
 
     def __post_init__(self):
         if self.actor_norm not in ACTOR_NORMS:

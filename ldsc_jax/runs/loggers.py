@@ -99,7 +99,7 @@ class TensorBoardLogger:
         self.writer = FileWriter(str(out / TENSORBOARD_DIR), flush_secs=3600)
         if resumed_step is None:
             self.writer.add_summary(text("settings", f"```\n{json.dumps(settings, indent=2)}\n```"), 0)
-        else:   # TensorBoard hides the events at steps past the checkpoint (an interrupted session's)
+        else:   # TensorBoard hides the events at steps past the checkpoint (an interrupted run's)
             self.writer.add_event(Event(step=resumed_step + 1, session_log=SessionLog(status=SessionLog.START)))
 
     def write(self, scalars: dict[int, dict[str, float]]) -> None:

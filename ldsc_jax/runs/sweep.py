@@ -83,7 +83,7 @@ PRESETS = {
                          methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
                          episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
                          checkpoint_every=10, overrides=()),
-    # The paper's grid as a 2-core CPU can train it (docs/ALGORITHM.md, "Table I on the CPU"): the
+    # The paper's grid as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
     # Point Maze evidence's [64, 64] DDPG networks and evaluation cadence, seeds never used for tuning,
     # every run its own process (two at once, one pinned to each core).
     "paper-cpu": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
