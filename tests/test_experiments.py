@@ -68,35 +68,66 @@ def test_sweep_writes_runs_table_and_plots(finished_sweep):
     assert (out / "reward_curves.png").stat().st_size > 5000
 
 
-def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
-    # Two maps whose runs end at different chunks, one after the other: before the second starts,
-    # the table already holds the first run's row and names the run still to come.
+def fake_sweep(out: Path, monkeypatch, seen: list | None = None):
+    """A two-map sweep (ddpg; the second map's budget larger) into `out` whose runs are written by
+    a stand-in for training: what the table does with finished runs, without compiling anything."""
     template = dict(seeds=2, episodes_per_seed=[4, 6], env_steps_per_seed=400, train_wall_s=1.0, compile_s=2.0,
                     final_eval=dict(success_rate=[1.0, 0.0], steps=[20, 60], eval_episodes=1))
     episodes = "".join(json.dumps(dict(seed=s, episode=e, success=e > 1, episode_return=-10.0 * e)) + "\n"
                        for s in range(2) for e in range(4))
     two_maps = tiny_sweep(maps=(str(DATA / "tiny_room.toml"), str(DATA / "two_task_room.toml")), methods=("ddpg",),
                           tree=None, episodes_per_map=(("two_task_room", 8),), grid=False)
-    seen = []
 
     def fake_run(config, spec, run_dir, **kw):
-        table = tmp_path / "s" / "results.md"
-        seen.append(table.read_text() if table.exists() else None)
+        if seen is not None:
+            seen.append((out / "results.md").read_text() if (out / "results.md").exists() else None)
         run_dir.mkdir(parents=True)
+        (run_dir / "checkpoints").mkdir()
         summary = dict(template, map=Path(config.map).stem, method=config.method, chunks=spec.episodes)
+        (run_dir / "config.json").write_text("{}")
         (run_dir / "episodes.jsonl").write_text(episodes)
         (run_dir / "summary.json").write_text(json.dumps(summary))
         return summary
 
     monkeypatch.setattr(sweep_lib, "run", fake_run)
-    sweep_lib.sweep_run(two_maps, tmp_path / "s", progress=False, jobs=1)
+    sweep_lib.sweep_run(two_maps, out, progress=False, jobs=1)
+    return two_maps
+
+
+def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
+    # Two maps whose runs end at different chunks, one after the other: before the second starts,
+    # the table already holds the first run's row and names the run still to come.
+    seen = []
+    fake_sweep(tmp_path / "s", monkeypatch, seen)
     assert seen[0] is None
     assert "| tiny_room | ddpg |" in seen[1] and "| two_task_room |" not in seen[1]
     assert "Not finished yet (1 of 2 runs): two_task_room/ddpg." in seen[1]
+    assert "Sweep wall time so far: " in seen[1] and "(1 invocation of the sweep" in seen[1]
     final = (tmp_path / "s" / "results.md").read_text()
     assert "| two_task_room | ddpg |" in final and "Not finished yet" not in final
     assert final.startswith("Settings: 2 seeds per run (seeds 0-1, vmapped); budget 4 training episodes per seed "
                             "(two_task_room 8)")
+    assert len(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"]) == 1
+
+
+def test_report_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, monkeypatch, capsys):
+    from experiments import report
+    fake_sweep(tmp_path / "s", monkeypatch)
+    (tmp_path / "s" / "two_task_room" / "ddpg" / "summary.json").unlink()      # a run still training
+    assert report.main([str(tmp_path / "s"), "--export", str(tmp_path / "e")]) == 0
+    assert "exported 1 runs" in capsys.readouterr().out
+    copy = tmp_path / "e" / "tiny_room" / "ddpg"
+    assert sorted(p.name for p in copy.iterdir()) == ["config.json", "episodes.jsonl.gz", "summary.json"]
+    assert not (tmp_path / "e" / "two_task_room").exists() and not (tmp_path / "e" / ".lock").exists()
+    table = (tmp_path / "e" / "results.md").read_text()
+    assert "| tiny_room | ddpg | 50.0 ± 50.0 (0-100) | 50.0 | 100 0 |" in table
+    assert "Not finished yet (1 of 2 runs): two_task_room/ddpg." in table
+    (tmp_path / "e" / "results.md").unlink()
+    assert report.main([str(tmp_path / "e")]) == 0                # the export alone rebuilds the same table
+    assert (tmp_path / "e" / "results.md").read_text() == table
+    assert report.main([str(tmp_path / "nothing")]) == 2
+    assert report.main([str(tmp_path / "s"), "--export", str(tmp_path / "s")]) == 2
+    assert "no sweep.json" in capsys.readouterr().err
 
 
 def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():

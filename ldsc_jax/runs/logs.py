@@ -3,6 +3,7 @@ cut back to a checkpoint on resume; a half-written last line (a crash mid-write)
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 from pathlib import Path
@@ -19,11 +20,13 @@ def append_rows(path: Path, rows: list[dict]) -> None:
 
 
 def read_rows(path: Path) -> list[dict]:
-    """The complete rows of a log (a partial or unreadable line is skipped)."""
+    """The complete rows of a log, plain or gzipped (FILE.gz; a partial or unreadable line is
+    skipped)."""
     if not path.exists():
         return []
+    text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
     rows = []
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         try:
             row = json.loads(line)
         except json.JSONDecodeError:

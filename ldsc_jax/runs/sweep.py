@@ -18,6 +18,8 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import shutil
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -236,7 +238,38 @@ def started_grid_configs(grid_dir: Path) -> dict[str, ExperimentConfig]:
                       fix="start the sweep over in another --out")
 
 
+SWEEP_TIME = "sweep_time.json"      # the wall-clock seconds of each invocation of the sweep in OUT
+
+
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
+    start = time.monotonic()
+    try:
+        return _sweep_cells(sweep, out, resume, progress, devices, jobs, start)
+    finally:
+        if is_primary_process() and (out / "sweep.json").exists():
+            _add_wall_time(out, time.monotonic() - start)
+
+
+def _add_wall_time(out: Path, seconds: float) -> None:
+    path = out / SWEEP_TIME
+    try:
+        times = json.loads(path.read_text())["invocations_s"] if path.exists() else []
+    except (ValueError, KeyError, TypeError):
+        times = []
+    write_atomic(path, json.dumps({"invocations_s": [*times, round(seconds, 1)]}))
+
+
+def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
+    """(wall-clock seconds, invocations) the sweep in `out` has taken so far, `running_s` of
+    the invocation still running included."""
+    try:
+        times = json.loads((out / SWEEP_TIME).read_text())["invocations_s"]
+    except (OSError, ValueError, KeyError, TypeError):
+        times = []
+    return float(sum(times)) + running_s, len(times) + (running_s > 0)
+
+
+def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dict[str, Any]]:
     sweep = resolve_grid(sweep, jobs)
     if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
@@ -274,7 +307,7 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
         for i, (config, spec, run_dir, resuming, desc, devs) in pending:
             summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
             if is_primary_process():
-                write_results(out, sweep)          # a partial table is already a table
+                write_results(out, sweep, time.monotonic() - start)   # a partial table is already a table
     else:
         # Spawned, not forked: JAX's runtime threads do not survive a fork.
         context = multiprocessing.get_context("spawn")
@@ -286,20 +319,49 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
             try:
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
-                    write_results(out, sweep)      # a partial table is already a table
+                    write_results(out, sweep, time.monotonic() - start)
             except (Interrupted, KeyboardInterrupt):
                 for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
                     child.terminate()
                 raise
     if is_primary_process():
-        write_results(out, sweep)
+        write_results(out, sweep, time.monotonic() - start)
     return [summaries[i] for i in sorted(summaries)]
+
+
+EXPORTED = ("config.json", "summary.json", "evals.jsonl", "transfer.json")   # beside episodes.jsonl.gz
+
+
+def export_results(out: Path, dest: Path) -> list[str]:
+    """Copy the small files of the sweep in `out` into `dest` (the sweep's settings and wall time,
+    and each finished run's config, summary, evaluations and gzipped episode log; no checkpoints),
+    then write `dest`'s table from them. Returns the runs exported ("MAP/LABEL")."""
+    import gzip
+    sweep = load_sweep_config(out)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("sweep.json", SWEEP_TIME):
+        if (out / name).exists():
+            shutil.copyfile(out / name, dest / name)
+    done = []
+    for map_name, _, label, _ in grid(sweep):
+        run_dir, copy = out / Path(map_name).stem / label, dest / Path(map_name).stem / label
+        if not (run_dir / "summary.json").exists():
+            continue
+        copy.mkdir(parents=True, exist_ok=True)
+        for name in EXPORTED:
+            if (run_dir / name).exists():
+                shutil.copyfile(run_dir / name, copy / name)
+        (copy / "episodes.jsonl.gz").write_bytes(gzip.compress((run_dir / "episodes.jsonl").read_bytes(), mtime=0))
+        done.append(f"{Path(map_name).stem}/{label}")
+    write_results(dest, sweep)
+    return done
 
 
 def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
     """A finished run's summary and episodes, as `table_rows` takes them."""
     summary = json.loads((run_dir / "summary.json").read_text())
-    episodes = read_rows(run_dir / "episodes.jsonl")
+    log = run_dir / "episodes.jsonl"
+    episodes = read_rows(log if log.exists() else log.with_name(log.name + ".gz"))   # an exported run's is gzipped
     return dict(map=map_name, method=label, summary=summary, episodes=episodes)
 
 
@@ -359,9 +421,10 @@ def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int 
     return rows
 
 
-def write_results(out: Path, sweep: SweepConfig) -> None:
+def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None:
     """OUT/results.md, results.csv and reward_curves.png from the runs that have finished so far
-    (a partial sweep's table lists the runs still to come)."""
+    (a partial sweep's table lists the runs still to come); `running_s`: the seconds of the
+    invocation still running, for the sweep's wall time."""
     runs = load_runs(out, sweep)
     if not runs:
         return
@@ -406,6 +469,10 @@ def write_results(out: Path, sweep: SweepConfig) -> None:
                if not (out / Path(m).stem / label / "summary.json").exists()]
     if missing:
         lines += ["", f"Not finished yet ({len(missing)} of {len(grid(sweep))} runs): {', '.join(missing)}."]
+    wall, invocations = sweep_wall_time(out, running_s)
+    if invocations:
+        lines += ["", f"Sweep wall time{' so far' if missing else ''}: {wall:,.0f} s ({invocations} invocation"
+                  f"{'s' if invocations > 1 else ''} of the sweep; `{SWEEP_TIME}` lists each)."]
     write_atomic(out / "results.md", "\n".join(lines) + "\n")
     plot_curves(runs, out / "reward_curves.png")
 
