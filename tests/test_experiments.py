@@ -110,11 +110,11 @@ def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
     assert len(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"]) == 1
 
 
-def test_report_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, monkeypatch, capsys):
-    from experiments import report
+def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, monkeypatch, capsys):
+    from experiments import table as table_mod
     fake_sweep(tmp_path / "s", monkeypatch)
     (tmp_path / "s" / "two_task_room" / "ddpg" / "summary.json").unlink()      # a run still training
-    assert report.main([str(tmp_path / "s"), "--export", str(tmp_path / "e")]) == 0
+    assert table_mod.main([str(tmp_path / "s"), "--export", str(tmp_path / "e")]) == 0
     assert "exported 1 runs" in capsys.readouterr().out
     copy = tmp_path / "e" / "tiny_room" / "ddpg"
     assert sorted(p.name for p in copy.iterdir()) == ["config.json", "episodes.jsonl.gz", "summary.json"]
@@ -123,10 +123,10 @@ def test_report_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, 
     assert "| tiny_room | ddpg | 50.0 ± 50.0 (0-100) | 50.0 | 100 0 |" in table
     assert "Not finished yet (1 of 2 runs): two_task_room/ddpg." in table
     (tmp_path / "e" / "results.md").unlink()
-    assert report.main([str(tmp_path / "e")]) == 0                # the export alone rebuilds the same table
+    assert table_mod.main([str(tmp_path / "e")]) == 0                # the export alone rebuilds the same table
     assert (tmp_path / "e" / "results.md").read_text() == table
-    assert report.main([str(tmp_path / "nothing")]) == 2
-    assert report.main([str(tmp_path / "s"), "--export", str(tmp_path / "s")]) == 2
+    assert table_mod.main([str(tmp_path / "nothing")]) == 2
+    assert table_mod.main([str(tmp_path / "s"), "--export", str(tmp_path / "s")]) == 2
     assert "no sweep.json" in capsys.readouterr().err
 
 

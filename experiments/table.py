@@ -2,9 +2,9 @@
 reward_curves.png rewritten from the run folders (the mean, std, bootstrap interval and IQM over
 seeds, the probability that LDSC improves on each method), or the small files exported.
 
-    python -m experiments.report runs/table1_cpu                  # rewrite the sweep's table
-    python -m experiments.report docs/results/table1_cpu          # the same, from exported files
-    python -m experiments.report runs/table1_cpu --export docs/results/table1_cpu
+    python -m experiments.table runs/table1_cpu                  # rewrite the sweep's table
+    python -m experiments.table docs/results/table1_cpu          # the same, from exported files
+    python -m experiments.table runs/table1_cpu --export docs/results/table1_cpu
 
 --export copies the sweep's settings and each finished run's config, summary, evaluations and
 gzipped episode log (no checkpoints) into DEST and writes DEST's table from them; the sweep may
@@ -25,7 +25,7 @@ from ldsc_jax.runs.sweep import export_results, load_sweep_config, write_results
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.table", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sweep", type=Path, help="a sweep's folder (its sweep.json), or an export of one")
     p.add_argument("--export", type=Path, metavar="DEST", help="copy the small files into DEST and write its table")
