@@ -11,7 +11,7 @@
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
 DDPG steps, done between chunks). `train` and `grid` also count a step's ops, FLOPs and bytes
-of memory traffic in the compiled HLO (`experiments/hlo_stats.py`) and, on an H100 or H200,
+of memory traffic in the compiled HLO (`ldsc_jax/hlo_stats.py`) and, on an H100 or H200,
 print the roofline of the measured step and the ops that move the most bytes.
 
 `grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
@@ -42,8 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from envs_mjx.quiet_mjx import mjx
-from experiments import hlo_stats
-from experiments.hlo_stats import roofline
+from ldsc_jax import hlo_stats
+from ldsc_jax.hlo_stats import roofline
 
 
 def _device_name() -> str:
@@ -145,7 +145,8 @@ def _new_option_on_seed_0(trainer, state):
                       examples_pos=table.examples_pos.at[0, 0, 1].set(True),
                       examples_valid=table.examples_valid.at[0, 0, 1].set(True),
                       needs_fit=table.needs_fit.at[0, 0, 1].set(True))
-    state = trainer._structural(state.replace(options=t), trainer.problems)
+    state = state.replace(options=t)
+    state = trainer.structural_program(state)(state, trainer.problems)
     return state.replace(options=state.options.replace(needs_fill=state.options.needs_fill.at[0, 0, 1].set(True)))
 
 
@@ -203,7 +204,7 @@ def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None
     state, _ = trainer.train_chunk(state)
     jax.block_until_ready(state.env_steps)
     compile_s = time.perf_counter() - t0
-    compiled = trainer._chunk.lower(state, trainer.problems).compile()
+    compiled = trainer.chunk_program()
     hlo = compiled.as_text()
     if hlo_dir:
         _save_hlo(os.path.join(hlo_dir, f"{tag}.hlo.txt"), hlo)
@@ -213,7 +214,7 @@ def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None
         # for (classifier fits, new options), done here after the clock and timed below.
         nonlocal state
         t0 = time.perf_counter()
-        state, _ = trainer._chunk(state, trainer.problems)
+        state, _ = compiled(state, trainer.problems)
         jax.block_until_ready(state.env_steps)
         seconds = time.perf_counter() - t0
         state = trainer.structural(state)
@@ -224,14 +225,15 @@ def _train_row(config, seeds: int, steps: int, tag: str, profile_dir: str | None
     if profile_dir:
         trace_dir = os.path.join(profile_dir, tag)
         with jax.profiler.trace(trace_dir):
-            state, _ = trainer._chunk(state, trainer.problems)
+            state, _ = compiled(state, trainer.problems)
             jax.block_until_ready(state.env_steps)
         trace = device_trace_summary(trace_dir, steps)
     new_option_ms = None
-    if trainer._fill is not None and trainer.agent.O > 1:
+    if trainer.method.learned_options:
         # The structural work of one new option (its data and first DDPG steps), one seed's.
         pending = _new_option_on_seed_0(trainer, jax.tree.map(jnp.copy, state) if keep else state)   # it donates
-        _, fill_s = _time(lambda s: trainer._fill(jax.tree.map(jnp.copy, s), trainer.problems), pending, repeats=2)
+        fill = trainer.fill_program(pending)
+        _, fill_s = _time(lambda s: fill(jax.tree.map(jnp.copy, s), trainer.problems), pending, repeats=2)
         new_option_ms = fill_s * 1e3
     env_fn, _, _ = env_programs(trainer.env, seeds, steps)
     _, env_t = _time(env_fn, jax.random.PRNGKey(1), repeats=2)
@@ -370,7 +372,7 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
     with `hlo_path`, the compiled chunk's HLO text is written there (gzipped)."""
     state = trainer.init(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
-    compiled = trainer._chunk.lower(state, trainer.problems).compile()
+    compiled = trainer.chunk_program()
     compile_s = time.perf_counter() - t0
     if hlo_path:
         _save_hlo(hlo_path, compiled.as_text())

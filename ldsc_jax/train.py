@@ -13,36 +13,26 @@ between calls. The device count changes the results only by float rounding (READ
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import PartitionSpec as P
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
-from ldsc_jax.agents.ldsc import LDSC, GridPadding, LDSCState, Problem, load_env_tree
+from ldsc_jax.agents.ldsc import LDSC
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
-from ldsc_jax.agents.types import Agent, StepInfo
-from ldsc_jax.learners.common import select
-from ldsc_jax.sharding import AXIS, abstract, devices_for, per_device, seed_mesh, seed_sharding, to_host
-from ldsc_jax.tree import resolve_tree_path
-
-# Trainers built in this process with the same settings share their programs (`Trainer._setup`):
-# a second one of a run (a resume, an inspection, a test) then traces nothing. The newest
-# PROGRAM_CACHE_SIZE settings are kept.
-PROGRAM_CACHE_SIZE = 8
-_PROGRAMS: "collections.OrderedDict[tuple, dict]" = collections.OrderedDict()
-_PROGRAM_FIELDS = ("mesh", "sharding", "_init", "_chunk", "_chunk_some", "_structural", "_fill", "_evaluate",
-                   "_nonfinite", "_put_seed", "_evaluate_many")
+from ldsc_jax.agents.types import Agent, AgentState, GridPadding, Problem, StepInfo
+from ldsc_jax.programs import build_programs, programs_for
+from ldsc_jax.sharding import abstract, devices_for, to_host
+from ldsc_jax.tree import load_env_tree, resolve_tree_path
 
 
 @dataclasses.dataclass
@@ -63,14 +53,6 @@ class EpisodeLog:
     def rows(self) -> list[dict[str, Any]]:
         fields = [f.name for f in dataclasses.fields(self)]
         return [{f: getattr(self, f)[i].item() for f in fields} for i in range(len(self.seed))]
-
-
-def nonfinite_parameters(state: Any) -> jax.Array:
-    """Whether any learned parameter of one seed's state (every leaf under a `*params*` field:
-    online and target networks of every learner) is NaN or infinite."""
-    bad = [~jnp.all(jnp.isfinite(leaf)) for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]
-           if jnp.issubdtype(leaf.dtype, jnp.floating) and "params" in jax.tree_util.keystr(path)]
-    return jnp.any(jnp.stack(bad)) if bad else jnp.bool_(False)
 
 
 class Trainer:
@@ -97,57 +79,28 @@ class Trainer:
         self.method = get_method(config.method)
         self.env, self.tree, self.agent = env, tree, agent
         self.compile_s = 0.0            # seconds spent compiling training programs (see `compile`)
-        # The programs depend only on `key` (the problems and seed numbers are their arguments):
-        # a trainer of a key seen before takes that one's, already traced and compiled.
-        if key in _PROGRAMS:
-            _PROGRAMS.move_to_end(key)
-            for name, program in _PROGRAMS[key].items():
-                setattr(self, name, program)
-        else:
-            self._build_programs()
-            _PROGRAMS[key] = {name: getattr(self, name) for name in _PROGRAM_FIELDS}
-            while len(_PROGRAMS) > PROGRAM_CACHE_SIZE:
-                _PROGRAMS.popitem(last=False)
+        # [seeds] each element's episode length (a failed evaluation episode counts as this).
+        self.time_limits = np.array([int((p.env if isinstance(p, Problem) else p).time_limit) for p in problems])
+        self.programs = programs_for(key, lambda: build_programs(agent, chunk_steps, int(self.time_limits.max()),
+                                                                 agent.T, self.devices))
+        self.mesh, self.sharding = self.programs.mesh, self.programs.sharding   # every state leaf: seeds first
+        self._compiled_programs: dict[str, Any] = {}     # this trainer's programs compiled ahead of time
         # What each element solves (`agent.bind`) and its seed number, laid out like the state.
         self.problems = jax.device_put(jax.tree.map(lambda *xs: jnp.stack(xs), *problems), self.sharding)
         self.seed_numbers = jax.device_put(jnp.asarray(seeds, jnp.int32), self.sharding)
-        # [seeds] each element's episode length (a failed evaluation episode counts as this).
-        self.time_limits = np.array([int((p.env if isinstance(p, Problem) else p).time_limit) for p in problems])
 
-    def _build_programs(self) -> None:
-        """The device mesh, the state's sharding and the (lazily compiled) programs."""
-        self.mesh = seed_mesh(self.devices)
-        self.sharding = seed_sharding(self.mesh)          # of every state leaf: seeds first
-        # Each device runs the vmapped per-seed program on its own seeds (see sharding.py).
-        seeds, steps_seeds, mesh = P(AXIS), P(None, AXIS), self.mesh   # state / chunk infos [T, seeds]
-        self._init = per_device(self._init_impl, mesh, (P(), seeds, seeds), seeds)
-        self._chunk = per_device(self._train_chunk, mesh, (seeds, seeds), (seeds, steps_seeds), donate_argnums=0)
-        self._chunk_some = per_device(self._train_chunk_some, mesh, (seeds, seeds, seeds), (seeds, steps_seeds),
-                                      donate_argnums=0)
-        self._structural = per_device(self._structural_impl, mesh, (seeds, seeds), seeds, donate_argnums=0)
-        self._fill = per_device(self._fill_one_seed, mesh, (seeds, seeds), seeds, donate_argnums=0) \
-            if hasattr(self.agent, "fill_option_data") else None
-        self._evaluate = per_device(self._evaluate_impl, mesh, (seeds, seeds, P(), P()), seeds)
-        self._nonfinite = per_device(jax.vmap(nonfinite_parameters), mesh, seeds, seeds)
-        self._put_seed = jax.jit(lambda state, s, one: jax.tree.map(lambda x, y: x.at[s].set(y), state, one),
-                                 donate_argnums=0)
-        self._evaluate_many: dict[int, Any] = {}
-
-    def init(self, key: jax.Array, first_seed: int = 0) -> LDSCState:
+    def init(self, key: jax.Array, first_seed: int = 0) -> AgentState:
         """Independent initial states, element i keyed by `fold_in(key, its seed number)` (seeds
         first_seed.. of a run), so a seed starts the same whether it runs alone or in a batch,
         on any number of devices."""
-        return self._init(key, self.seed_numbers + jnp.int32(first_seed), self.problems)
+        return self.programs.init(key, self.seed_numbers + jnp.int32(first_seed), self.problems)
 
-    def _init_impl(self, key: jax.Array, seeds: jax.Array, problems) -> LDSCState:
-        return jax.vmap(lambda i, p: self.agent.bind(p).init(jax.random.fold_in(key, i)))(seeds, problems)
-
-    def abstract_state(self) -> LDSCState:
+    def abstract_state(self) -> AgentState:
         """Shapes, dtypes and this trainer's shardings of the state, without computing it
         (what `Checkpoints.restore` needs to place a checkpoint on these devices)."""
         return abstract(jax.eval_shape(self.init, jax.random.PRNGKey(0)), self.sharding)
 
-    def shard(self, state: LDSCState) -> LDSCState:
+    def shard(self, state: AgentState) -> AgentState:
         """`state` on this trainer's devices (a no-op for a state that is already there)."""
         return jax.device_put(state, self.sharding)
 
@@ -156,77 +109,64 @@ class Trainer:
         took. The structural programs compile at their first use (many runs never need them);
         `compile_s` adds up every compile of this trainer, which a run reports apart from its
         training time."""
-        self._chunk = self._compiled(self._chunk, self.abstract_state(), self.problems)
+        self.chunk_program()
         return self.compile_s
 
-    def _compiled(self, program, *args):
-        """`program` compiled ahead of time for the shapes of `args` (the time goes to `compile_s`)."""
-        if not hasattr(program, "lower"):
-            return program                     # compiled already
-        t0 = time.perf_counter()
-        compiled = program.lower(*args).compile()
-        self.compile_s += time.perf_counter() - t0
-        return compiled
+    def _compiled(self, name: str, *args):
+        """Program `name` of `self.programs`, compiled ahead of time for the shapes of `args` the
+        first time this trainer needs it (the time goes to `compile_s`)."""
+        if name not in self._compiled_programs:
+            t0 = time.perf_counter()
+            self._compiled_programs[name] = getattr(self.programs, name).lower(*args).compile()
+            self.compile_s += time.perf_counter() - t0
+        return self._compiled_programs[name]
 
-    def _train_chunk(self, state: LDSCState, problems) -> tuple[LDSCState, StepInfo]:
-        step = jax.vmap(lambda s, p: self.agent.bind(p).step(s, learn=True, explore=True))
-        return jax.lax.scan(lambda s, _: step(s, problems), state, None, length=self.chunk_steps)
+    def chunk_program(self) -> Callable:
+        """The compiled chunk: (state, problems) -> (state, StepInfo [chunk_steps, seeds]), every
+        seed `chunk_steps` env steps, without the structural work `train_chunk` adds. The state
+        argument is donated."""
+        return self._compiled("chunk", self.abstract_state(), self.problems)
 
-    def _train_chunk_some(self, state: LDSCState, problems, active) -> tuple[LDSCState, StepInfo]:
-        """The chunk, after which the seeds that are not `active` are as they were before it."""
-        new, info = self._train_chunk(state, problems)
-        return select(active, new, state), info
+    def structural_program(self, state: AgentState) -> Callable:
+        """The compiled structural work (classifier fits, new options) of every seed: (state,
+        problems) -> state; donated."""
+        return self._compiled("structural", state, self.problems)
 
-    def _structural_impl(self, state: LDSCState, problems) -> LDSCState:
-        return jax.vmap(lambda s, p: self.agent.bind(p).structural_update(s))(state, problems)
+    def fill_program(self, state: AgentState) -> Callable:
+        """The compiled gathering of one new option's data (the first seed of each device with
+        one pending): (state, problems) -> state; donated."""
+        return self._compiled("fill", state, self.problems)
 
-    def train_chunk(self, state: LDSCState, active: np.ndarray | None = None) -> tuple[LDSCState, EpisodeLog]:
+    def train_chunk(self, state: AgentState, active: np.ndarray | None = None) -> tuple[AgentState, EpisodeLog]:
         """Advance every seed `chunk_steps` env steps, then do any pending structural work.
         `active` [seeds] bool: only those seeds advance, the others stay as they were (their
         episodes still appear in the log; a grid's finished cells)."""
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
         if active is None:
-            state, info = self._chunk(state, self.problems)
+            state, info = self.chunk_program()(state, self.problems)
         else:
-            self._chunk_some = self._compiled(self._chunk_some, state, self.problems, self.shard(jnp.asarray(active)))
-            state, info = self._chunk_some(state, self.problems, self.shard(jnp.asarray(active)))
+            active = self.shard(jnp.asarray(active))
+            state, info = self._compiled("chunk_some", state, self.problems, active)(state, self.problems, active)
         return self.structural(state), self._episodes(info, start_steps, start_episodes)
 
-    def _fill_one_seed(self, state: LDSCState, problems) -> LDSCState:
-        """One new option's data and first steps, for the first seed of this device that has one
-        pending; the other seeds are untouched and cost nothing (the work is not vmapped over
-        seeds, so a call costs one seed's work whatever the batch)."""
-        pending = jax.vmap(self.agent.pending_fill)(state)
-        s = jnp.argmax(pending)
-
-        def fill(state):
-            agent = self.agent.bind(jax.tree.map(lambda x: x[s], problems))
-            one = agent.fill_option_data(jax.tree.map(lambda x: x[s], state))
-            return jax.tree.map(lambda x, y: x.at[s].set(y), state, one)
-        return jax.lax.cond(pending.any(), fill, lambda state: state, state)
-
-    def structural(self, state: LDSCState) -> LDSCState:
+    def structural(self, state: AgentState) -> AgentState:
         """The rare structural work between chunks: classifier fits and new options (when some
         seed asked for them), then the data of each new option, one option per call."""
         if bool(jnp.any(self.agent.pending_structural(state))):
-            self._structural = self._compiled(self._structural, state, self.problems)
-            state = self._structural(state, self.problems)
-        while self._fill is not None and bool(jnp.any(self.agent.pending_fill(state))):
-            self._fill = self._compiled(self._fill, state, self.problems)
-            state = self._fill(state, self.problems)
+            state = self.structural_program(state)(state, self.problems)
+        while bool(jnp.any(self.agent.pending_fill(state))):
+            state = self.fill_program(state)(state, self.problems)
         return state
 
-    def nonfinite_seeds(self, state: LDSCState) -> np.ndarray:
+    def nonfinite_seeds(self, state: AgentState) -> np.ndarray:
         """[seeds] bool: which seeds have a NaN or infinite learned parameter (one host sync)."""
-        self._nonfinite = self._compiled(self._nonfinite, state)
-        return np.asarray(to_host(self._nonfinite(state)))
+        return np.asarray(to_host(self._compiled("nonfinite", state)(state)))
 
-    def put_seed(self, state: LDSCState, seed: int, one: LDSCState) -> LDSCState:
+    def put_seed(self, state: AgentState, seed: int, one: AgentState) -> AgentState:
         """`state` (donated) with seed `seed` replaced by the one-seed state `one`."""
         seed = jnp.int32(seed)
-        self._put_seed = self._compiled(self._put_seed, state, seed, one)
-        return self._put_seed(state, seed, one)
+        return self._compiled("put_seed", state, seed, one)(state, seed, one)
 
     def _episodes(self, info: StepInfo, start_steps, start_episodes) -> EpisodeLog:
         info = to_host(info)
@@ -252,59 +192,20 @@ class Trainer:
     def task_names(self) -> tuple[str, ...]:
         return self.tree.instructions if self.tree is not None else ("reach the goal",)
 
-    def _episode(self, s: LDSCState, problem, key: jax.Array, task: jax.Array, path: bool):
-        """One greedy, noise-free episode of one seed: the info of its last step (and the path)."""
-        agent = self.agent.bind(problem)
-        s = agent.begin_episode(s, key, task)
-
-        def body(carry, _):
-            s, done, out = carry
-            s2, info = agent.step(s, learn=False, explore=False)
-            first = info.episode_done & ~done
-            out = jax.tree.map(lambda o, n: jnp.where(first, n, o), out, info)
-            return (s2, done | info.episode_done, out), ((info.xy, info.option, info.subgoal) if path else None)
-
-        out0 = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: agent.step(s, learn=False, explore=False)[1]))
-        (_, _, out), trace = jax.lax.scan(body, (s, jnp.bool_(False), out0), None,
-                                         length=int(self.time_limits.max()))
-        return out, trace
-
-    def _evaluate_impl(self, state: LDSCState, problems, key: jax.Array, task: jax.Array):
-        # Derived from each seed's own key, so a seed evaluates the same alone or in a batch.
-        tag = jax.random.bits(key, dtype=jnp.uint32)
-        keys = jax.vmap(lambda k: jax.random.fold_in(k, tag))(state.key)
-        return jax.vmap(lambda s, p, k: self._episode(s, p, k, task, path=True))(state, problems, keys)
-
-    def _evaluate_many_impl(self, state: LDSCState, problems, key: jax.Array, n_episodes: int):
-        """[seeds, tasks, episodes] outcomes: every task n_episodes times, all in one program."""
-        tag = jax.random.bits(key, dtype=jnp.uint32)
-        tasks = jnp.repeat(jnp.arange(self.n_tasks, dtype=jnp.int32), n_episodes)
-
-        def per_seed(s: LDSCState, problem):
-            base = jax.random.fold_in(s.key, tag)
-            keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(tasks.shape[0]))
-            out, _ = jax.vmap(lambda k, t: self._episode(s, problem, k, t, path=False))(keys, tasks)
-            return jax.tree.map(lambda x: x.reshape((self.n_tasks, n_episodes) + x.shape[1:]), out)
-
-        return jax.vmap(per_seed)(state, problems)
-
-    def evaluate_many(self, state: LDSCState, key: jax.Array, n_episodes: int) -> dict[str, np.ndarray]:
+    def evaluate_many(self, state: AgentState, key: jax.Array, n_episodes: int) -> dict[str, np.ndarray]:
         """Greedy, noise-free evaluation of every task, `n_episodes` episodes each, in one compiled
         program: success, steps (the time limit for failures) and return, each [seeds, tasks, episodes]."""
-        if n_episodes not in self._evaluate_many:
-            seeds = P(AXIS)
-            self._evaluate_many[n_episodes] = per_device(
-                lambda s, p, k: self._evaluate_many_impl(s, p, k, n_episodes), self.mesh, (seeds, seeds, P()), seeds)
-        out = to_host(self._evaluate_many[n_episodes](self.shard(state), self.problems, key))
+        out = to_host(self.programs.evaluate_many(n_episodes)(self.shard(state), self.problems, key))
         return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.time_limits[:, None, None]),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached)
 
-    def evaluate(self, state: LDSCState, key: jax.Array | None = None, task: int = 0) -> dict[str, np.ndarray]:
+    def evaluate(self, state: AgentState, key: jax.Array | None = None, task: int = 0) -> dict[str, np.ndarray]:
         """One greedy, noise-free episode of `task` per seed: success, steps, return (and the path)."""
         if not 0 <= task < self.n_tasks:
             raise ValueError(f"task {task} out of range: the tree has {self.n_tasks} task(s)")
         key = jax.random.PRNGKey(12345) if key is None else key
-        out, (xy, option, subgoal) = to_host(self._evaluate(self.shard(state), self.problems, key, jnp.int32(task)))
+        out, (xy, option, subgoal) = to_host(self.programs.evaluate(self.shard(state), self.problems, key,
+                                                                     jnp.int32(task)))
         return dict(success=out.success, steps=np.where(out.success, out.episode_steps, self.time_limits),
                     episode_return=out.episode_return, subgoals_reached=out.subgoals_reached,
                     xy=xy, option=option, subgoal=subgoal)

@@ -334,6 +334,17 @@ def load_tree(path: str | os.PathLike, map_subgoals: MapSubgoals,
     return parse_tree(obj, map_subgoals, source, expected_map=expected_map)
 
 
+def load_map_tree(spec, path: str | os.PathLike | None) -> SubgoalTree:
+    """The subgoal tree of the map whose spec (`envs_mjx.load_spec`) is `spec`: a file, a
+    shipped tree's name, or (None) the map's shipped tree; checked against the map's subgoals."""
+    return load_tree(resolve_tree_path(path, spec.name), MapSubgoals.from_spec(spec), expected_map=spec.name)
+
+
+def load_env_tree(env, path: str | os.PathLike | None) -> SubgoalTree:
+    """`load_map_tree` of an environment's map (`env.spec`)."""
+    return load_map_tree(env.spec, path)
+
+
 def parse_tree(obj: Any, map_subgoals: MapSubgoals, source: str = "<tree>",
                expected_map: str | None = None) -> SubgoalTree:
     """Validate a decoded tree object and build the tree; ``source`` names it in errors."""

@@ -30,7 +30,7 @@ def pytest_sessionfinish(session, exitstatus):
     garbage-collection callback (a warning after the last test)."""
     import gc
 
-    from ldsc_jax import train
-    train._PROGRAMS.clear()
+    from ldsc_jax import programs
+    programs.clear()
     jax.clear_caches()
     gc.collect()

@@ -12,11 +12,11 @@ import pytest
 import envs_mjx
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import ExperimentConfig, LDSCConfig
-from ldsc_jax.agents.ldsc import LDSC, load_env_tree, map_subgoals
+from ldsc_jax.agents.ldsc import LDSC
 from ldsc_jax.checkpoint import Checkpoints
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.train import make_train
-from ldsc_jax.tree import FORMAT_VERSION, parse_tree
+from ldsc_jax.tree import FORMAT_VERSION, MapSubgoals, load_env_tree, parse_tree
 
 DATA = Path(__file__).parent / "data"
 TINY = dict(map=str(DATA / "tiny_room.toml"), tree=str(DATA / "tiny_room_tree.json"))
@@ -84,7 +84,7 @@ def test_more_subgoals_than_the_node_table_allows():
     env = envs_mjx.PointMazeEnv(envs_mjx.parse_layout(layout, "many.toml"))
     plan = [f"s{i}" for i in range(n)]
     tree = parse_tree({"format": FORMAT_VERSION, "map": env.name, "subgoals": {},
-                       "tasks": [{"instruction": "all", "plans": [plan]}]}, map_subgoals(env))
+                       "tasks": [{"instruction": "all", "plans": [plan]}]}, MapSubgoals.from_spec(env.spec))
     agent = LDSC(LDSCConfig(), env, tree)
     assert agent.problem.plans.shape == (1, 1, n) and agent.problem.tree_subgoals.all()
     state, info = jax.eval_shape(agent.step, jax.eval_shape(agent.init, jax.random.PRNGKey(0)))
@@ -346,7 +346,7 @@ def test_the_trainer_fills_one_seeds_new_option_and_leaves_the_other_seeds_alone
     trainer = make_train(dataclasses.replace(small_config(), agent=agent.config), 3, chunk_steps=10, devices=1)
     pending = jax.jit(agent.structural_update)(trained_goal_option(agent, state))   # (0, 1) waits for its data
     batch = jax.tree.map(lambda a, b: jnp.stack([a, b, a]), state, pending)        # only seed 1 has work
-    filled = trainer._fill(jax.tree.map(jnp.copy, batch), trainer.problems)
+    filled = trainer.programs.fill(jax.tree.map(jnp.copy, batch), trainer.problems)
     assert not bool(trainer.agent.pending_fill(filled))
     for seed in (0, 2):
         chex.assert_trees_all_equal(jax.tree.map(lambda x: x[seed], filled), state)
@@ -377,19 +377,20 @@ def test_trainers_of_the_same_settings_share_their_programs(tmp_path):
     """A second trainer of the same settings (a resume, an inspection) takes the first one's
     traced programs; other settings, another seed count or an edited tree file do not."""
     import shutil
-    from ldsc_jax import train
+    from ldsc_jax import programs
     tree = tmp_path / "tree.json"
     shutil.copy(TINY["tree"], tree)
     config = small_config(tree=str(tree))
     first = make_train(config, 2, chunk_steps=10)
     again = make_train(small_config(tree=str(tree)), 2, chunk_steps=10)
-    assert again._chunk is first._chunk and again._evaluate_many is first._evaluate_many
+    assert again.programs is first.programs and again.programs.chunk is first.programs.chunk
     assert again.problems is not first.problems          # its own arguments, laid out alike
     for other in (make_train(config, 3, chunk_steps=10), make_train(config, 2, chunk_steps=20),
                   make_train(small_config(tree=str(tree), gestation=2), 2, chunk_steps=10)):
-        assert other._chunk is not first._chunk
+        assert other.programs is not first.programs
     tree.write_text(tree.read_text().replace('"instruction"', ' "instruction"', 1))   # same tree, edited file
-    assert make_train(config, 2, chunk_steps=10)._chunk is not first._chunk
-    for n in range(train.PROGRAM_CACHE_SIZE + 1):         # only the newest settings are kept
+    assert make_train(config, 2, chunk_steps=10).programs is not first.programs
+    for n in range(programs.PROGRAM_CACHE_SIZE + 1):      # only the newest settings are kept
         make_train(config, 2, chunk_steps=11 + n)
-    assert make_train(config, 2, chunk_steps=10)._chunk is not first._chunk
+    assert make_train(config, 2, chunk_steps=10).programs is not first.programs
+

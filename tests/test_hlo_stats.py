@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from experiments import hlo_stats
+from ldsc_jax import hlo_stats
 
 
 def _compiled_text(fn, *args) -> str:
@@ -111,13 +111,14 @@ def test_a_gpu_gemm_call_counts_its_product_not_its_workspace():
 
 def test_the_command_line_reads_a_gzipped_program_per_element(chunk_text, tmp_path, capsys):
     import gzip
+    from experiments import hlo_stats as command
     path = tmp_path / "chunk.hlo.txt.gz"
     with gzip.open(path, "wt") as f:
         f.write(chunk_text)
     cost = hlo_stats.hlo_counts(chunk_text)
-    assert hlo_stats.main([str(path), "--elements", "2", "--top", "3"]) == 0
+    assert command.main([str(path), "--elements", "2", "--top", "3"]) == 0
     out = capsys.readouterr().out
     assert f"per element-step: {cost['step_flops'] / 2 / 1e6:.1f} MFLOP" in out
     assert sum(line.startswith("  ") and " MiB " in line for line in out.splitlines()) == 3   # the heaviest ops
-    assert hlo_stats.main([str(tmp_path / "missing.hlo.txt")]) == 2
+    assert command.main([str(tmp_path / "missing.hlo.txt")]) == 2
     assert "missing.hlo.txt" in capsys.readouterr().err

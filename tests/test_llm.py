@@ -11,7 +11,7 @@ import pytest
 
 import envs_mjx
 from ldsc_jax import llm
-from ldsc_jax.agents.ldsc import load_env_tree
+from ldsc_jax.tree import load_env_tree
 from ldsc_jax.tree import load_tree
 
 INSTRUCTION = "Pick up the key, switch on the remote control, then go through the door."

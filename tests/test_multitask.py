@@ -13,7 +13,8 @@ import envs_mjx
 from experiments import train as train_mod
 from ldsc_jax import runs
 from ldsc_jax.agents.config import ExperimentConfig, LDSCConfig
-from ldsc_jax.agents.ldsc import LDSC, load_env_tree
+from ldsc_jax.agents.ldsc import LDSC
+from ldsc_jax.tree import load_env_tree
 from ldsc_jax.checkpoint import Checkpoints, run_meta
 from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.train import make_train
@@ -43,9 +44,9 @@ def two_task_run(tmp_path_factory):
     logs, steps = [], []
     for _ in range(CHUNKS):
         start_steps, start_eps = np.asarray(state.env_steps), np.asarray(state.episodes)
-        state, info = trainer._chunk(state, trainer.problems)
+        state, info = trainer.programs.chunk(state, trainer.problems)
         if bool(jnp.any(trainer.agent.pending_structural(state))):
-            state = trainer._structural(state, trainer.problems)
+            state = trainer.programs.structural(state, trainer.problems)
         logs.append(trainer._episodes(info, start_steps, start_eps))
         steps.append(jax.device_get((info.task, info.subgoal, info.option)))
     task, subgoal, option = (np.concatenate(x) for x in zip(*steps))     # [steps, seeds]

@@ -18,18 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs_mjx.layout import MapSpec
-from envs_mjx.point_robot import EnvState, MazeParams, Padding, PointMazeEnv
+from envs_mjx.point_robot import EnvState, PointMazeEnv
 from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.methods import get_method
-from ldsc_jax.agents.types import StepInfo
+from ldsc_jax.agents.types import GridPadding, Problem, StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.common import select
 from ldsc_jax.learners.types import SMDPTransition, Transition
 from ldsc_jax.networks import map_output_layer
-from ldsc_jax.tree import MapSubgoals, SubgoalTree, load_tree, resolve_tree_path
+from ldsc_jax.tree import SubgoalTree
 
 
 @struct.dataclass
@@ -135,48 +134,6 @@ class LDSCState:
     episodes: jax.Array             # int32
     task_success_ema: jax.Array     # [T] success rate of each task, exponential average (rate 0.1)
     task_stage: jax.Array           # int32: curriculum schedule, tasks 0..stage are being trained
-
-
-@dataclasses.dataclass(frozen=True)
-class GridPadding:
-    """Common counts of a grid's agents: the maps' (`env`), tasks and plans per task. In a padded
-    agent every method has 1 + max_options option slots (DDPG uses only slot 0)."""
-
-    env: Padding
-    tasks: int = 1
-    plans: int = 1
-
-
-@struct.dataclass
-class Problem:
-    """What differs between the agents of one compiled grid (map, method, tree), as arrays;
-    `LDSC.bind` gives the agent of any of them."""
-
-    env: MazeParams
-    plans: jax.Array            # [T, P, L] int32: subgoal of step l of plan p of task t, -1 padding
-    plan_len: jax.Array         # [T, P] int32
-    plan_members: jax.Array     # [T, P, S] bool
-    tracked: jax.Array          # [S] bool: achieving it ends the active subgoal (the tree's subgoals; DSC: the goal)
-    tree_subgoals: jax.Array    # [S] bool: subgoals that get options
-    n_tasks: jax.Array          # int32
-    follow_plan: jax.Array      # bool: success needs one of the task's plans followed
-    off_plan_reward: jax.Array  # float32: the task reward for ending the episode off the task's plans
-    option_slots: jax.Array     # int32: slots in use per subgoal (1: the global option only, as DDPG)
-
-
-def map_subgoals(env: PointMazeEnv) -> MapSubgoals:
-    """The map's subgoal vocabulary in the form the tree loader checks plans against."""
-    return MapSubgoals.from_spec(env.spec)
-
-
-def load_env_tree(env: PointMazeEnv, path: str | None) -> SubgoalTree:
-    """The subgoal tree for `env`: a file, a shipped tree's name, or (None) the map's shipped tree."""
-    return load_map_tree(env.spec, path)
-
-
-def load_map_tree(spec: MapSpec, path: str | None) -> SubgoalTree:
-    """`load_env_tree` from the map's spec alone (`envs_mjx.load_spec`), without building its physics."""
-    return load_tree(resolve_tree_path(path, spec.name), MapSubgoals.from_spec(spec), expected_map=spec.name)
 
 
 class LDSC:
@@ -544,15 +501,11 @@ class LDSC:
         if c.option_updates == "all":   # every trained option whose initiation set holds s, and the running one
             gs, os_ = np.divmod(np.arange(S * O), O)
             running = (gs == g) & (os_ == o)
-            w = (self.options_trained_in_tree(init) | running) & self.problem.tree_subgoals[gs]
+            w = (init.reshape(-1) | running) & self.problem.tree_subgoals[gs]   # init implies trained
             return jnp.asarray(gs), jnp.asarray(os_), w.astype(jnp.float32)
         # DSC-ICLR: the running option, and its subgoal's global option while another one runs.
         return (jnp.stack([g, g]), jnp.stack([o, jnp.int32(0)]),
                 jnp.stack([jnp.float32(1), (o != 0).astype(jnp.float32)]))
-
-    def options_trained_in_tree(self, init: jax.Array) -> jax.Array:
-        """[S * O] the flattened initiation predicates (`init` already requires a trained slot)."""
-        return init.reshape(-1)
 
     def _update_learners(self, learners, data: opt.OptionData, table: opt.OptionTable, buf, g, o, init, key):
         """One DDPG step of each learner `_update_slots` picks, each on a batch of its own data."""
@@ -611,42 +564,12 @@ class LDSC:
 
     def _collect_examples(self, table: opt.OptionTable, ctx: StepContext) -> opt.OptionTable:
         """Classifier examples: gestation hits of the frontier option, and the initiation period."""
-        c, W = self.config, self.config.positive_window
-        g, o, init, next_init, ctl = ctx.g, ctx.o, ctx.init, ctx.next_init, ctx.control
-        g_hit = ctx.g_done & ~ctx.flags[g]
-        reached, timed_out, opt_end, opt_obs = ctx.reached, ctx.timed_out, ctx.opt_end, ctl.opt_obs
-        # Gestation (DSC): whichever option runs, entering the frontier option's termination
-        # region (g itself for slot 1, the previous slot's initiation set for chain slots) makes
-        # the last W positions before the hit positives; the option that got there is a trigger.
-        u = table.frontier[g]
-        uu = jnp.maximum(u, 0)
-        parent = jnp.maximum(uu - 1, 0)
-        entered = jnp.where(uu == 1, g_hit, ~init[g, parent] & next_init[g, parent])
-        hit = (u >= 1) & entered & ~table.hit_latch[g, uu] & (table.hits[g, uu] < c.gestation)
-        recent = jnp.arange(W) < jnp.minimum(ctl.window_n, W)
-        # Initiation period: a success adds its start and visited positions as positives,
-        # a timeout adds its start as a negative.
-        in_period = (o >= 1) & table.trained[g, o] & (table.init_execs[g, o] < c.initiation_period) & opt_end
-        success = in_period & reached
-        failure = in_period & timed_out
-        slot = jnp.where(hit, uu, o)
-        pts = jnp.concatenate([ctl.window_xy, self.env.xy(opt_obs)[None]])
-        positive = jnp.concatenate([jnp.ones(W, bool), ~failure[None]])
-        valid = jnp.concatenate([recent & (hit | success), (success | failure)[None]])
-        table = opt.add_examples(table, g, slot, pts, positive, valid)
-        k = jnp.minimum(table.hits[g, uu], c.gestation - 1)
-        trigger_obs = table.trigger_obs.at[g, uu, k].set(jnp.where(hit, opt_obs, table.trigger_obs[g, uu, k]))
-        trigger_option = table.trigger_option.at[g, uu, k].set(jnp.where(hit, o, table.trigger_option[g, uu, k]))
-        hits = table.hits.at[g, uu].add(hit)
-        period_done = table.init_execs[g, o] + in_period
-        return table.replace(
-            hits=hits, hit_latch=table.hit_latch.at[g, uu].set(table.hit_latch[g, uu] | hit),
-            trigger_obs=trigger_obs, trigger_option=trigger_option,
-            needs_fit=table.needs_fit.at[g, uu].set(table.needs_fit[g, uu] | (hit & (hits[g, uu] >= c.gestation)))
-            .at[g, o].set(table.needs_fit[g, o] | success | failure),
-            init_execs=table.init_execs.at[g, o].set(period_done),
-            executions=table.executions.at[g, o].add(opt_end),
-            successes=table.successes.at[g, o].add(opt_end & reached))
+        ctl = ctx.control
+        step = opt.ExecutionStep(subgoal=ctx.g, option=ctx.o, subgoal_hit=ctx.g_done & ~ctx.flags[ctx.g],
+                                 init=ctx.init, next_init=ctx.next_init, reached=ctx.reached,
+                                 timed_out=ctx.timed_out, ended=ctx.opt_end, window_xy=ctl.window_xy,
+                                 window_n=ctl.window_n, start_obs=ctl.opt_obs, start_xy=self.env.xy(ctl.opt_obs))
+        return opt.record_step(table, step, self.config)
 
     # ------------------------------------------------------ structural work
     def pending_structural(self, state: LDSCState) -> jax.Array:
@@ -656,6 +579,10 @@ class LDSC:
     def pending_fill(self, state: LDSCState) -> jax.Array:
         """Whether `fill_option_data` has work (a new option's data is still to be gathered)."""
         return jnp.any(state.options.needs_fill)
+
+    def options_in_use(self, state: LDSCState) -> jax.Array:
+        """Trained options besides the global ones (of one seed, or of each seed of a batch)."""
+        return state.options.trained[..., 1:].sum((-2, -1))
 
     def structural_update(self, state: LDSCState) -> LDSCState:
         """Fit the classifiers that asked for it; turn finished gestations into options.
@@ -671,21 +598,8 @@ class LDSC:
         return select(self.pending_structural(state), self._structural_update(state), state)
 
     def _structural_update(self, state: LDSCState) -> LDSCState:
-        c, S, O = self.config, self.S, self.O
-        table = state.options
-        fitted = opt.fit_all(table, c.classifier)
-        refit = table.needs_fit & fitted.fitted
-        clf = select(refit, fitted, table.classifier)
-        newly = refit & ~table.trained
-        trained = table.trained | newly
-        frontier_slot = jnp.maximum(table.frontier, 0)
-        finished = newly[jnp.arange(S), frontier_slot] & (table.frontier >= 1)
-        cover = opt.coverage(table, clf)[jnp.arange(S), frontier_slot]
-        nxt = frontier_slot + 1
-        stop = (cover >= c.chain_coverage) | (nxt >= self.problem.option_slots)
-        frontier = jnp.where(finished, jnp.where(stop, -1, nxt), table.frontier).astype(jnp.int32)
-        created = table.created | (jax.nn.one_hot(nxt, O, dtype=bool) & (finished & ~stop)[:, None])
-
+        S, O = self.S, self.O
+        table, newly = opt.grow_chains(state.options, self.config, self.problem.option_slots, state.env_steps)
         fresh = jax.vmap(jax.vmap(lambda k: ddpg.init(k, self.ddpg_config, self.obs_size, self.env.action_size)))(
             jax.random.split(jax.random.fold_in(state.key, 7), S * O).reshape(S, O, -1))
         glob = jax.tree.map(lambda x: jnp.broadcast_to(x[:, :1], x.shape), state.learners)
@@ -693,10 +607,7 @@ class LDSC:
                                target_actor_params=glob.target_actor_params,
                                target_critic_params=glob.target_critic_params, epsilon=glob.epsilon)
         learners = select(newly, copied, state.learners)
-        option_dqn = self._new_option_values(state.option_dqn, table, newly)
-        table = table.replace(classifier=clf, trained=trained, frontier=frontier, created=created,
-                              needs_fit=jnp.zeros_like(table.needs_fit), needs_fill=table.needs_fill | newly,
-                              created_at=jnp.where(newly, state.env_steps, table.created_at))
+        option_dqn = self._new_option_values(state.option_dqn, state.options, newly)
         return state.replace(options=table, learners=learners, option_dqn=option_dqn,
                              option_replay=self._reassess_option_replay(state.option_replay, table))
 
@@ -740,28 +651,18 @@ class LDSC:
         that start inside its initiation set, oldest first, the most recent `option_memory`
         kept (DSC relabels the global option's buffer into a new option's own); then its
         learner's first steps on them (`_initial_updates`)."""
-        table, buf, data = state.options, state.replay, state.option_data
-        S, O, M, cap = self.S, self.O, self.memory, buf.capacity
-        pending = table.needs_fill.reshape(-1)
-        flat = jnp.argmax(pending)
-        g, o = flat // O, flat % O
+        table, buf = state.options, state.replay
+        cap = buf.capacity
+        g, o, flat, any_pending = opt.next_to_fill(table)
         clf = jax.tree.map(lambda leaf: leaf[g, o], table.classifier)
         age_order = (buf.insert_idx - buf.size + jnp.arange(cap)) % cap          # oldest row first
         filled = jnp.arange(cap) < buf.size
         inside = classifiers.predict_many(clf, self.env.xy(buf.data.obs[age_order])) & filled
-        pos = jnp.cumsum(inside) - 1
-        total = jnp.sum(inside)
-        skip = jnp.maximum(total - M, 0)
         numbers = buf.added - buf.size + jnp.arange(cap)
-        ring = jnp.zeros(M, jnp.int32).at[jnp.where(inside & (pos >= skip), pos - skip, M)].set(numbers, mode="drop")
-        any_pending = pending.any()
-        data = data.replace(index=data.index.at[g, o].set(jnp.where(any_pending, ring, data.index[g, o])),
-                            count=data.count.at[g, o].set(jnp.where(any_pending, jnp.minimum(total, M),
-                                                                    data.count[g, o]).astype(jnp.int32)))
+        data = opt.fill_data(state.option_data, g, o, inside, numbers, any_pending)
         learners = self._initial_updates(state.learners, data, table, buf, g, o, any_pending,
                                          jax.random.fold_in(state.key, 11 + flat))
-        table = table.replace(needs_fill=table.needs_fill.at[g, o].set(False))
-        return state.replace(option_data=data, options=table, learners=learners)
+        return state.replace(option_data=data, options=opt.mark_filled(table, g, o), learners=learners)
 
     def _initial_updates(self, learners, data: opt.OptionData, table: opt.OptionTable, buf, g, o, active, key):
         """The new option (g, o) learns from the data just gathered before it first runs: one DDPG

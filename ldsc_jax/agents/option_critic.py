@@ -246,6 +246,16 @@ class OptionCritic:
     def structural_update(self, state: OCState) -> OCState:
         return state
 
+    def pending_fill(self, state: OCState) -> jax.Array:
+        """Option-Critic's options are not made one by one: nothing to fill."""
+        return jnp.bool_(False)
+
+    def fill_option_data(self, state: OCState) -> OCState:
+        return state
+
+    def options_in_use(self, state: OCState) -> None:
+        return None
+
     # ------------------------------------------------------------- networks
     def heads(self, net_params, obs: jax.Array) -> Heads:
         """Q(s, .), beta(s, .) and the policy heads for observations [..., obs_size]."""

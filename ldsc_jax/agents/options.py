@@ -17,6 +17,7 @@ from flax import struct
 
 from ldsc_jax import classifiers
 from ldsc_jax.classifiers import RBFClassifier
+from ldsc_jax.learners.common import select
 
 
 @struct.dataclass
@@ -161,3 +162,110 @@ def coverage(table: OptionTable, clf: RBFClassifier) -> jax.Array:
     inside = jax.vmap(lambda c, pts: jax.vmap(classifiers.predict, in_axes=(0, None))(c, pts))(clf, table.starts_xy)
     n = jnp.maximum(valid.sum(-1), 1)[:, None]
     return jnp.sum(inside & valid[:, None, :], axis=-1) / n
+
+
+# ---------------------------------------------------------------- transitions of the table
+@struct.dataclass
+class ExecutionStep:
+    """What one env step tells the option table (`record_step`)."""
+
+    subgoal: jax.Array       # int32: the active subgoal g
+    option: jax.Array        # int32: the running slot o of g
+    subgoal_hit: jax.Array   # bool: g holds at the next observation and did not before
+    init: jax.Array          # [S, O] initiation predicates where the step started
+    next_init: jax.Array     # [S, O] initiation predicates at the next observation
+    reached: jax.Array       # bool: the option reached its termination set
+    timed_out: jax.Array     # bool
+    ended: jax.Array         # bool: the option's execution ended
+    window_xy: jax.Array     # [W, 2] the episode's last W positions, the next one included (ring)
+    window_n: jax.Array      # int32: positions written this episode
+    start_obs: jax.Array     # [obs] where the running option started
+    start_xy: jax.Array      # [2] its position
+
+
+def record_step(table: OptionTable, step: ExecutionStep, settings) -> OptionTable:
+    """The table after one env step: gestation hits of the frontier option, the initiation
+    period's examples, execution counts. `settings`: an LDSCConfig (gestation,
+    positive_window, initiation_period)."""
+    G, W = settings.gestation, settings.positive_window
+    g, o, init, next_init = step.subgoal, step.option, step.init, step.next_init
+    # Gestation (DSC): whichever option runs, entering the frontier option's termination
+    # region (g itself for slot 1, the previous slot's initiation set for chain slots) makes
+    # the last W positions before the hit positives; the option that got there is a trigger.
+    u = table.frontier[g]
+    uu = jnp.maximum(u, 0)
+    parent = jnp.maximum(uu - 1, 0)
+    entered = jnp.where(uu == 1, step.subgoal_hit, ~init[g, parent] & next_init[g, parent])
+    hit = (u >= 1) & entered & ~table.hit_latch[g, uu] & (table.hits[g, uu] < G)
+    recent = jnp.arange(W) < jnp.minimum(step.window_n, W)
+    # Initiation period: a success adds its start and visited positions as positives,
+    # a timeout adds its start as a negative.
+    in_period = (o >= 1) & table.trained[g, o] & (table.init_execs[g, o] < settings.initiation_period) & step.ended
+    success = in_period & step.reached
+    failure = in_period & step.timed_out
+    slot = jnp.where(hit, uu, o)
+    pts = jnp.concatenate([step.window_xy, step.start_xy[None]])
+    positive = jnp.concatenate([jnp.ones(W, bool), ~failure[None]])
+    valid = jnp.concatenate([recent & (hit | success), (success | failure)[None]])
+    table = add_examples(table, g, slot, pts, positive, valid)
+    k = jnp.minimum(table.hits[g, uu], G - 1)
+    trigger_obs = table.trigger_obs.at[g, uu, k].set(jnp.where(hit, step.start_obs, table.trigger_obs[g, uu, k]))
+    trigger_option = table.trigger_option.at[g, uu, k].set(jnp.where(hit, o, table.trigger_option[g, uu, k]))
+    hits = table.hits.at[g, uu].add(hit)
+    period_done = table.init_execs[g, o] + in_period
+    return table.replace(
+        hits=hits, hit_latch=table.hit_latch.at[g, uu].set(table.hit_latch[g, uu] | hit),
+        trigger_obs=trigger_obs, trigger_option=trigger_option,
+        needs_fit=table.needs_fit.at[g, uu].set(table.needs_fit[g, uu] | (hit & (hits[g, uu] >= G)))
+        .at[g, o].set(table.needs_fit[g, o] | success | failure),
+        init_execs=table.init_execs.at[g, o].set(period_done),
+        executions=table.executions.at[g, o].add(step.ended),
+        successes=table.successes.at[g, o].add(step.ended & step.reached))
+
+
+def grow_chains(table: OptionTable, settings, option_slots: jax.Array,
+                env_steps: jax.Array) -> tuple[OptionTable, jax.Array]:
+    """(table, newly [S, O]): the classifiers that asked for it fitted; a slot fitted for the
+    first time is trained (`newly`), and the next slot of its chain starts gestating unless the
+    new initiation set holds `chain_coverage` of the subgoal's recorded starts or the subgoal's
+    `option_slots` are spent. `settings`: an LDSCConfig (classifier, chain_coverage)."""
+    S, O = table.trained.shape
+    fitted = fit_all(table, settings.classifier)
+    refit = table.needs_fit & fitted.fitted
+    clf = select(refit, fitted, table.classifier)
+    newly = refit & ~table.trained
+    frontier_slot = jnp.maximum(table.frontier, 0)
+    finished = newly[jnp.arange(S), frontier_slot] & (table.frontier >= 1)
+    cover = coverage(table, clf)[jnp.arange(S), frontier_slot]
+    nxt = frontier_slot + 1
+    stop = (cover >= settings.chain_coverage) | (nxt >= option_slots)
+    frontier = jnp.where(finished, jnp.where(stop, -1, nxt), table.frontier).astype(jnp.int32)
+    created = table.created | (jax.nn.one_hot(nxt, O, dtype=bool) & (finished & ~stop)[:, None])
+    return table.replace(classifier=clf, trained=table.trained | newly, frontier=frontier, created=created,
+                         needs_fit=jnp.zeros_like(table.needs_fit), needs_fill=table.needs_fill | newly,
+                         created_at=jnp.where(newly, env_steps, table.created_at)), newly
+
+
+def next_to_fill(table: OptionTable) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(g, o, flat index, any): the first newly trained slot whose data is still to be gathered."""
+    O = table.needs_fill.shape[1]
+    pending = table.needs_fill.reshape(-1)
+    flat = jnp.argmax(pending)
+    return flat // O, flat % O, flat, pending.any()
+
+
+def fill_data(data: OptionData, g, o, inside: jax.Array, numbers: jax.Array, active: jax.Array) -> OptionData:
+    """Slot (g, o)'s ring set to the insertion `numbers` of the rows where `inside` holds (oldest
+    first, the most recent M kept), where `active`."""
+    M = data.index.shape[-1]
+    pos = jnp.cumsum(inside) - 1
+    total = jnp.sum(inside)
+    skip = jnp.maximum(total - M, 0)
+    ring = jnp.zeros(M, jnp.int32).at[jnp.where(inside & (pos >= skip), pos - skip, M)].set(numbers, mode="drop")
+    return data.replace(index=data.index.at[g, o].set(jnp.where(active, ring, data.index[g, o])),
+                        count=data.count.at[g, o].set(jnp.where(active, jnp.minimum(total, M),
+                                                                data.count[g, o]).astype(jnp.int32)))
+
+
+def mark_filled(table: OptionTable, g, o) -> OptionTable:
+    return table.replace(needs_fill=table.needs_fill.at[g, o].set(False))

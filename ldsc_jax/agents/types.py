@@ -1,11 +1,17 @@
-"""Types shared by every agent that the trainer drives: the per-step outputs and the protocol."""
+"""Types shared by every agent that the trainer drives: the per-step outputs, the protocol, and
+what differs between the agents of one compiled grid (`Problem`, padded to `GridPadding`)."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Protocol
 
 import jax
 from flax import struct
+
+from envs_mjx.point_robot import MazeParams, Padding
+
+AgentState = Any   # one seed's state of an agent (a pytree; LDSCState, OCState), or a batch of them
 
 
 @struct.dataclass
@@ -29,9 +35,10 @@ class Agent(Protocol):
     """What `ldsc_jax.train.Trainer` needs of an agent: pure functions over ONE seed's state
     (the trainer vmaps them over seeds and scans `step` over a chunk).
 
-    Agents of a skill-chaining method (`Method.skill_chaining`) also give `pending_fill` and
-    `fill_option_data` (a new option's data and first learning steps, one seed at a time) and
-    their state carries the option table that `ldsc_jax.transfer` moves between runs."""
+    Agents of a skill-chaining method (`Method.skill_chaining`) learn options: their
+    `fill_option_data` gathers a new option's data and takes its first learning steps (one seed
+    at a time), and their state carries the option table that `ldsc_jax.transfer` moves between
+    runs; the others have nothing to fill."""
 
     T: int   # tasks (instructions) the agent trains on; 1 without a multi-task tree
     problem: Any   # what it solves, as arrays: the map (and plans); differs between the elements of a grid
@@ -53,3 +60,40 @@ class Agent(Protocol):
 
     def structural_update(self, state: Any) -> Any:
         """That structural work; called between chunks only when some seed has it pending."""
+
+    def pending_fill(self, state: Any) -> jax.Array:
+        """Whether a new option's data is still to be gathered (`fill_option_data`)."""
+
+    def fill_option_data(self, state: Any) -> Any:
+        """Gather one pending new option's data and take its first learning steps."""
+
+    def options_in_use(self, state: Any) -> jax.Array | None:
+        """Options learned so far (of one seed's state or, leading axis, of a batch); None for an
+        agent whose options are not learned one by one."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GridPadding:
+    """Common counts of a grid's agents: the maps' (`env`), tasks and plans per task. In a padded
+    agent every method has 1 + max_options option slots (DDPG uses only slot 0)."""
+
+    env: Padding
+    tasks: int = 1
+    plans: int = 1
+
+
+@struct.dataclass
+class Problem:
+    """What differs between the agents of one compiled grid (map, method, tree), as arrays;
+    `LDSC.bind` gives the agent of any of them."""
+
+    env: MazeParams
+    plans: jax.Array            # [T, P, L] int32: subgoal of step l of plan p of task t, -1 padding
+    plan_len: jax.Array         # [T, P] int32
+    plan_members: jax.Array     # [T, P, S] bool
+    tracked: jax.Array          # [S] bool: achieving it ends the active subgoal (the tree's subgoals; DSC: the goal)
+    tree_subgoals: jax.Array    # [S] bool: subgoals that get options
+    n_tasks: jax.Array          # int32
+    follow_plan: jax.Array      # bool: success needs one of the task's plans followed
+    off_plan_reward: jax.Array  # float32: the task reward for ending the episode off the task's plans
+    option_slots: jax.Array     # int32: slots in use per subgoal (1: the global option only, as DDPG)

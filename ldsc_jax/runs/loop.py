@@ -237,8 +237,9 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
     if job.groups is not None:
         summary.update(env_steps_per_element=env_steps.tolist(),
                        finished_groups={str(g): c for g, c in sorted(finished.items())})
-    if hasattr(state, "options"):
-        summary["options_in_use"] = to_host(state.options.trained[:, :, 1:].sum((1, 2))).tolist()
+    options = trainer.agent.options_in_use(state)
+    if options is not None:
+        summary["options_in_use"] = to_host(options).tolist()
     if is_primary_process():
         _write(out / "summary.json", json.dumps(summary, indent=2))
     return summary

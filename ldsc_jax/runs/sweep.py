@@ -28,7 +28,7 @@ import numpy as np
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict
-from ldsc_jax.agents.ldsc import load_map_tree
+from ldsc_jax.tree import load_map_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock

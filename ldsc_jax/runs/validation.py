@@ -7,7 +7,7 @@ import math
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig
-from ldsc_jax.agents.ldsc import load_env_tree
+from ldsc_jax.tree import load_env_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.runs.spec import BadInput
 
