@@ -9,7 +9,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
-from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, Interrupted, RunWriteError, interrupted_line, resolve_devices
+from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, Interrupted, RunDied, RunWriteError, interrupted_line,
+                           resolve_devices)
 
 
 def add_device_args(p: argparse.ArgumentParser) -> None:
@@ -57,8 +58,8 @@ def announce_backend() -> None:
 
 def run_guarded(call: Callable[[], Any], resume_command: str) -> tuple[int, Any]:
     """(0, what `call` returns), or (exit code, None) after one line on stderr: 2 for bad
-    input (another writer, a run of another format), 1 for a failed write, 130/143 for Ctrl-C
-    or SIGTERM (naming `resume_command`)."""
+    input (another writer, a run of another format), 1 for a failed write or a sweep's worker
+    that died (naming `resume_command`), 130/143 for Ctrl-C or SIGTERM (naming it too)."""
     try:
         return 0, call()
     except BadInput as err:
@@ -66,6 +67,9 @@ def run_guarded(call: Callable[[], Any], resume_command: str) -> tuple[int, Any]
         return EXIT_BAD_INPUT, None
     except RunWriteError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 1, None
+    except RunDied as err:
+        print(f"error: {err}; continue with: {resume_command}", file=sys.stderr)
         return 1, None
     except (Interrupted, KeyboardInterrupt) as err:
         print(interrupted_line(err, resume_command), file=sys.stderr)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,9 @@ from ldsc_jax.tree import resolve_tree_path
 # experiment's fields among the agent's), which `config_from_dict` reads.
 RUN_FORMAT = 3
 READABLE_FORMATS = (2, 3)
+
+
+DAMAGED_DIR = "checkpoints-damaged"   # beside checkpoints/: the checkpoints a resume could not read
 
 
 class DamagedCheckpointError(ValueError):
@@ -105,6 +109,15 @@ class _SynchronousSaves(logging.Filter):
 logging.getLogger("absl").addFilter(_SynchronousSaves())
 
 
+class _FailedSave(logging.Filter):
+    """While `Checkpoints.save` runs: orbax logs the error of every write thread that fails (a
+    full disk: hundreds of lines of tracebacks) before the save raises it; the caller says it
+    in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno < logging.ERROR
+
+
 class Checkpoints:
     """A directory of checkpoints indexed by training chunk."""
 
@@ -121,9 +134,14 @@ class Checkpoints:
         return list(self.manager.all_steps())
 
     def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
-        self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_flat(state)),
-                                                        meta=ocp.args.JsonSave(meta)))
-        self.manager.wait_until_finished()
+        quiet, absl = _FailedSave(), logging.getLogger("absl")
+        absl.addFilter(quiet)
+        try:
+            self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_flat(state)),
+                                                            meta=ocp.args.JsonSave(meta)))
+            self.manager.wait_until_finished()
+        finally:
+            absl.removeFilter(quiet)
 
     def restore_meta(self, step: int | None = None) -> dict[str, Any]:
         step = self.latest_step() if step is None else step
@@ -161,6 +179,18 @@ class Checkpoints:
                 continue
             return state, meta, step, skipped
         raise DamagedCheckpointError(damaged_message(self.directory, skipped))
+
+    def set_aside(self, step: int) -> Path:
+        """Move checkpoint `step` (one that cannot be read) out of this folder, into the run's
+        `checkpoints-damaged/`, so that it can be saved again; returns where it went."""
+        aside = self.directory.parent / DAMAGED_DIR
+        aside.mkdir(exist_ok=True)
+        target, n = aside / str(step), 1
+        while target.exists():
+            target, n = aside / f"{step}-{n}", n + 1
+        os.replace(self.directory / str(step), target)
+        self.manager.reload()
+        return target
 
     def close(self) -> None:
         self.manager.close()

@@ -137,6 +137,50 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
 
 
+def sweep_args(sweep, out) -> list[str]:
+    """The command line of `sweep` (a `tiny_sweep`) into `out`, one worker process per run."""
+    args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
+            "--no-grid", "--jobs", "2", "--no-progress", "--out", str(out)]
+    for name in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"):
+        args += [f"--{name.replace('_', '-')}", str(getattr(sweep, name))]
+    return args + [a for o in sweep.overrides for a in ("--set", o)]
+
+
+def test_a_killed_sweep_worker_is_named_and_the_sweep_resumes(finished_sweep, tmp_path, capsys):
+    import os
+    import signal
+    import threading
+    import time
+    from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+    sweep, reference = finished_sweep
+    out, victim = tmp_path / "out", tmp_path / "out" / "tiny_room" / "dsc"
+    killed = []
+
+    def kill_the_dsc_worker():                  # kill -9 the pid in the dsc run's lock
+        deadline = time.time() + 300
+        while time.time() < deadline and not killed:
+            holder = RunLock(victim).holder()
+            if holder is not None:
+                os.kill(holder["pid"], signal.SIGKILL)
+                killed.append(holder["pid"])
+            time.sleep(0.05)
+    killer = threading.Thread(target=kill_the_dsc_worker)
+    killer.start()
+    try:
+        code = sweep_mod.main(sweep_args(sweep, out))
+    finally:
+        killer.join()
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert code == 1 and killed, err
+    assert err.startswith("error: ") and f"{victim}: its worker process (pid {killed[0]}) died (killed by SIGKILL)" in err
+    assert err.endswith(f"continue with: python -m experiments.sweep --out {out} --resume")
+    assert not (out / "tiny_room" / "ldsc" / LOCK_NAME).exists()          # the other run stopped cleanly
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    for method in sweep.methods:
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
+
+
 def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep, tmp_path):
     """A default changed between start and resume does not change a started run: the sweep
     reads each started run's config.json (and a grid's its own), not today's defaults."""

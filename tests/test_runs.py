@@ -66,6 +66,25 @@ def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path, cap
     assert partial["interrupted"] and not (out / LOCK_NAME).exists()
 
 
+def test_a_lock_being_taken_is_never_removed_as_stale(tmp_path):
+    from ldsc_jax.runs.lock import RunLock
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / LOCK_NAME).write_text("")            # what a holder between creating the file and writing its pid leaves
+    with pytest.raises(runs.BadInput, match="names no process"):
+        RunLock(out).acquire()
+    assert (out / LOCK_NAME).read_text() == ""
+    (out / LOCK_NAME).unlink()
+    # The lock appears whole: whoever reads it, however soon, finds its holder.
+    first = RunLock(out)
+    first.acquire()
+    assert json.loads((out / LOCK_NAME).read_text())["pid"] == os.getpid()
+    with pytest.raises(runs.BadInput, match="another run is writing here"):
+        RunLock(out).acquire()
+    first.release()
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
 def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straight, tmp_path, capsys):
     summary, reference = straight
     out = tmp_path / "run"
@@ -84,6 +103,56 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straigh
     assert "checkpoint 3 cannot be read" in capsys.readouterr().err
     assert resumed["final_eval"] == summary["final_eval"]
     same_files(reference, out)
+
+
+def cut_in_half(checkpoint: Path):
+    """Every data file of a checkpoint's state cut to half its size (a damaged disk or copy)."""
+    for f in (checkpoint / "state").rglob("*"):
+        if f.is_file() and f.stat().st_size > 1:
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+
+
+def test_a_resume_rewrites_a_damaged_final_checkpoint_and_moves_the_damaged_one_aside(straight, tmp_path, capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    final = max(Checkpoints(reference / "checkpoints").all_steps())
+    cut_in_half(out / "checkpoints" / str(final))
+    config, spec = config_and_spec()
+    resumed = runs.run(config, spec, out, resume=True, progress=False)
+    err = capsys.readouterr().err
+    assert f"checkpoint {final} cannot be read" in err and "checkpoints-damaged" in err
+    assert (out / "checkpoints-damaged" / str(final) / "state").is_dir()
+    assert resumed["final_eval"] == summary["final_eval"]
+    same_files(reference, out)
+    # Every checkpoint the run now holds reads back, the final one included.
+    for step in Checkpoints(out / "checkpoints").all_steps():
+        _, _, meta = runs.load(out, step)
+        assert meta["chunk"] == step
+    _, _, meta = runs.load(out)
+    assert meta["chunk"] == final and "cannot be read" not in capsys.readouterr().err
+
+
+def test_init_from_a_damaged_run_falls_back_or_refuses_in_one_line_leaving_nothing(straight, tmp_path, capsys):
+    _, reference = straight
+    source = tmp_path / "source"
+    shutil.copytree(reference, source)
+    steps = Checkpoints(source / "checkpoints").all_steps()
+    for step in steps:
+        cut_in_half(source / "checkpoints" / str(step))
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + ["--init-from", str(source), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: --init-from {source}: ") and "no checkpoint can be read" in err
+    assert not out.exists()
+    # With only the newest damaged, the run starts from the newest intact one, as a resume would.
+    shutil.rmtree(source)
+    shutil.copytree(reference, source)
+    cut_in_half(source / "checkpoints" / str(steps[-1]))
+    assert train_mod.main(ARGS + ["--init-from", str(source), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"checkpoint {steps[-1]} cannot be read" in err and f"using checkpoint {steps[-2]}" in err
+    assert json.loads((out / "transfer.json").read_text())["init_from"] == str(source)
 
 
 def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight, tmp_path, capsys):
@@ -111,6 +180,30 @@ def test_bad_sizes_exit_2_before_anything_is_created(tmp_path, capsys):
         assert err.startswith("error:") and err.count("\n") == 1 and not out.exists(), (bad, err)
 
 
+@pytest.mark.parametrize("flag,value", [("--max-steps", "-1"), ("--max-steps", "0"), ("--episodes", "0"),
+                                        ("--seeds", "-2")])
+def test_every_count_is_checked_before_anything_starts(tmp_path, capsys, flag, value):
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + [flag, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {flag} must be a positive integer, got {value}\n" and not out.exists()
+
+
+@pytest.mark.parametrize("where", ["file/sub", "file"])
+def test_an_unwritable_out_is_one_line_exit_2(tmp_path, capsys, where):
+    from experiments import sweep as sweep_mod
+    (tmp_path / "file").write_text("not a folder")
+    out = tmp_path / where
+    assert train_mod.main(ARGS + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert (tmp_path / "file").read_text() == "not a folder"
+    assert sweep_mod.main(["--maps", str(DATA / "tiny_room.toml"), "--methods", "ddpg", "--out", str(out),
+                           "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+
+
 def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_stays(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     save = Checkpoints.save
@@ -127,6 +220,23 @@ def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_st
     monkeypatch.setattr(Checkpoints, "save", save)
     assert Checkpoints(out / "checkpoints").all_steps() == [1]
     assert train_mod.main(["--out", str(out), "--resume"]) == 0
+
+
+def test_a_signal_during_a_save_names_the_checkpoint_that_save_completed(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    save = Checkpoints.save
+
+    def terminated_while_saving(self, step, state, meta):
+        if step == 2:
+            os.kill(os.getpid(), signal.SIGTERM)       # arrives while the save is in progress
+        save(self, step, state, meta)
+    monkeypatch.setattr(Checkpoints, "save", terminated_while_saving)
+    config, spec = config_and_spec()
+    with pytest.raises(runs.Interrupted) as stopped:
+        runs.run(config, spec, out, progress=False)
+    assert stopped.value.signum == signal.SIGTERM and Checkpoints(out / "checkpoints").all_steps() == [1, 2]
+    line = runs.interrupted_line(stopped.value, "RESUME")
+    assert line == "interrupted (SIGTERM); checkpoint 2 is the last one; continue with: RESUME"
 
 
 def test_ctrl_c_stops_with_exit_130_and_names_the_resume_command(tmp_path):

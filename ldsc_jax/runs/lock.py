@@ -1,5 +1,9 @@
 """One writer per run folder: a lock file with the writer's PID and host, taken before anything
-is written; a lock whose process is gone (same host) is stale and taken over."""
+is written; a lock whose process is gone (same host) is stale and taken over.
+
+The lock file appears whole: it is written under a temporary name and linked into place, an
+operation that fails if the lock exists, so no other process ever sees an empty or partial lock.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ import os
 import socket
 from pathlib import Path
 
+from ldsc_jax.checkpoint import short_reason
 from ldsc_jax.runs.spec import BadInput
 
 LOCK_NAME = ".lock"
@@ -15,7 +20,7 @@ LOCK_NAME = ".lock"
 
 class RunLock:
     """`with RunLock(folder):` holds the folder for this process, or raises BadInput naming the
-    process that holds it."""
+    process that holds it (or saying why the folder cannot be written)."""
 
     def __init__(self, folder: Path):
         self.path = Path(folder) / LOCK_NAME
@@ -29,31 +34,48 @@ class RunLock:
         self.release()
 
     def acquire(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname()})
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = self._holder()
-                if holder is not None and not self._stale(holder):
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            for _ in range(2):
+                if self._create():
+                    self.held = True
+                    return
+                holder = self.holder()
+                if holder is None and not self.path.exists():
+                    continue                               # released meanwhile
+                if holder is None:
+                    raise BadInput(f"{self.path}: a lock that names no process (another run may be taking it); "
+                                   "run again, or delete the file if no run is writing here")
+                if not self._stale(holder):
                     raise BadInput(f"{self.path.parent}: another run is writing here (pid {holder['pid']} on "
-                                   f"{holder['host']}); wait for it to finish, choose another --out, or delete {self.path} "
-                                   "if that process is not a run") from None
-                self.path.unlink(missing_ok=True)      # stale or unreadable: the writer is gone
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(mine)
-            self.held = True
-            return
+                                   f"{holder['host']}); wait for it to finish, choose another --out, or delete "
+                                   f"{self.path} if that process is not a run")
+                self.path.unlink(missing_ok=True)      # stale: the writer is gone
+        except OSError as err:       # a read-only file system, a file where a folder should be, no permission
+            raise BadInput(f"{self.path.parent}: cannot write here ({short_reason(err)}); choose another --out") \
+                from None
         raise BadInput(f"{self.path}: cannot take the run folder's lock; remove this file if no run is writing here")
+
+    def _create(self) -> bool:
+        """Put the lock in place, whole, unless one exists; whether it was put."""
+        mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname()})
+        tmp = self.path.with_name(f"{LOCK_NAME}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(mine)
+            os.link(tmp, self.path)
+        except FileExistsError:
+            return False
+        finally:
+            tmp.unlink(missing_ok=True)
+        return True
 
     def release(self) -> None:
         if self.held:
             self.path.unlink(missing_ok=True)
             self.held = False
 
-    def _holder(self) -> dict | None:
+    def holder(self) -> dict | None:
+        """{"pid", "host"} of the lock's holder; None if there is no lock or it names no process."""
         try:
             holder = json.loads(self.path.read_text())
             return holder if isinstance(holder, dict) and {"pid", "host"} <= set(holder) else None

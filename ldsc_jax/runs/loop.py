@@ -32,7 +32,7 @@ from ldsc_jax.runs.evaluation import evaluate
 from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
 from ldsc_jax.runs.loggers import RunLoggers, check_loggers, forget
-from ldsc_jax.runs.restore import check_init_from, has_checkpoint, init_from
+from ldsc_jax.runs.restore import has_checkpoint, init_from, read_init_from
 from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.sharding import is_primary_process, to_host
 from ldsc_jax.train import make_train
@@ -77,6 +77,11 @@ class RunWriteError(Exception):
     """A log or checkpoint could not be written (disk full, say); the last good checkpoint is intact."""
 
 
+class RunDied(Exception):
+    """A worker process of a sweep ended without finishing its run (killed, out of memory); the
+    sweep stopped the other runs, whose checkpoints are intact."""
+
+
 def interrupted_line(err: BaseException, resume_command: str) -> str:
     """The one line a script prints when a run was interrupted."""
     name = err.args[0] if isinstance(err, Interrupted) else "SIGINT"
@@ -109,17 +114,19 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
         check_loggers(spec.loggers)
     trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices, padding=spec.padding)
     resuming = resume and has_checkpoint(out / "checkpoints")
-    # Before the lock or any write: a checkpoint whose options do not fit leaves nothing behind.
-    old_trainer = check_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
+    # Before the lock or any write: a checkpoint that cannot be read or whose options do not fit
+    # leaves nothing behind.
+    source = read_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
     lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock, interrupt_signals() as signals:
-        return run_job(Job.of_run(trainer, config, spec), spec, out, resume, resuming, old_trainer, progress,
+        return run_job(Job.of_run(trainer, config, spec), spec, out, resume, resuming, source, progress,
                        stop_after_chunks, desc, signals, on_start)
 
 
-def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, old_trainer, progress: bool,
+def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, source, progress: bool,
             stop_after_chunks: int | None, desc: str | None, signals, on_start) -> dict[str, Any]:
-    """Train `job` into `out` (holding its lock, under `interrupt_signals`): the loop of `run`."""
+    """Train `job` into `out` (holding its lock, under `interrupt_signals`): the loop of `run`;
+    `source`: the (trainer, state) whose options a new run starts with (`read_init_from`), or None."""
     if resume and not resuming and is_primary_process():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
@@ -131,14 +138,14 @@ def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, ol
     ckpt = Checkpoints(out / "checkpoints")
     loggers = job.loggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
     try:
-        return _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks,
+        return _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after_chunks,
                       desc, signals, on_start)
     finally:
         loggers.close()
         ckpt.close()
 
 
-def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_after_chunks, desc,
+def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after_chunks, desc,
            signals, on_start) -> dict[str, Any]:
     trainer = job.trainer
     chunk, wall, earlier_compile_s = 0, 0.0, 0.0
@@ -150,15 +157,17 @@ def _train(job, spec, out, ckpt, loggers, resuming, old_trainer, progress, stop_
         except (FormatError, DamagedCheckpointError) as err:
             raise BadInput(str(err)) from None
         for bad, reason in skipped:
-            print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); resuming from "
-                  f"checkpoint {step}", file=sys.stderr)
+            # Out of the way: orbax saves no step that is not newer than the newest it holds.
+            aside = ckpt.set_aside(bad) if is_primary_process() else None
+            print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); moved to {aside}; "
+                  f"resuming from checkpoint {step}", file=sys.stderr)
         chunk, wall, earlier_compile_s = meta["chunk"], meta["wall_s"], meta.get("compile_s", 0.0)
         for name in ("episodes.jsonl", "evals.jsonl"):
             logs.cut_back(out / name, chunk)
     else:
         state = trainer.init(jax.random.PRNGKey(spec.base_seed))
-        if old_trainer is not None:
-            state, transfer = init_from(trainer, state, Path(spec.init_from), old_trainer)
+        if source is not None:
+            state, transfer = init_from(trainer, state, Path(spec.init_from), source)
             if is_primary_process():
                 _write(out / "transfer.json", json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
     signals.last_checkpoint = chunk if resuming else None
@@ -298,7 +307,7 @@ def _save(ckpt: Checkpoints, chunk: int, state, meta: dict, signals) -> None:
             raise RunWriteError(f"{ckpt.directory}: cannot write checkpoint {chunk} ({short_reason(err)}); "
                                 + (f"checkpoint {last} is intact" if last is not None else "no checkpoint yet")) \
                 from None
-    signals.last_checkpoint = chunk
+        signals.last_checkpoint = chunk          # before a signal that waited for the save is raised
 
 
 def _append(path: Path, rows: list[dict], ckpt: Checkpoints) -> None:

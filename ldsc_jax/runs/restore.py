@@ -123,9 +123,22 @@ def check_init_from(trainer: Trainer, path: Path) -> Trainer:
     return old_trainer
 
 
-def init_from(trainer: Trainer, state, path: Path, old_trainer: Trainer | None = None):
+def read_init_from(trainer: Trainer, path: Path) -> tuple[Trainer, object]:
+    """(trainer, state) of the newest checkpoint of the run at `path` that reads back whole (each
+    newer, damaged one is named on stderr), or BadInput if none does or its options do not fit
+    `trainer`'s run; a run calls it before it writes anything."""
+    try:
+        old_trainer, old_state, _ = load(path)
+        check_transfer(trainer, old_trainer)
+    except (TransferError, FileNotFoundError, DamagedCheckpointError) as err:
+        raise BadInput(f"--init-from {path}: {err}") from None
+    except FormatError as err:
+        raise BadInput(str(err)) from None
+    return old_trainer, old_state
+
+
+def init_from(trainer: Trainer, state, path: Path, source: tuple[Trainer, object] | None = None):
     """(`state` with the options of the run checkpointed at `path`, the transfer report; see
-    ldsc_jax.transfer); `old_trainer`: what `check_init_from` returned for it, if already called."""
-    old_trainer = old_trainer or check_init_from(trainer, path)
-    old_state, _ = restore_state(old_trainer, path)
+    ldsc_jax.transfer); `source`: what `read_init_from` returned for it, if already called."""
+    old_trainer, old_state = source or read_init_from(trainer, path)
     return graft_options(trainer, state, old_trainer, old_state)

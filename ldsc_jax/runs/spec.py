@@ -36,10 +36,14 @@ class RunSpec:
     def __post_init__(self):
         object.__setattr__(self, "loggers", tuple(self.loggers))   # a list when read from config.json
         check_logger_names(self.loggers)
-        if min(self.seeds, self.episodes, self.chunk_steps, self.eval_every, self.checkpoint_every,
-               self.eval_episodes) < 1:
-            raise BadInput("--seeds, --episodes, --chunk-steps, --eval-every, --eval-episodes and "
-                           "--checkpoint-every must be positive")
+        for name in COUNTS:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise BadInput(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+
+
+# The counts of a run; each must be a positive integer.
+COUNTS = ("seeds", "episodes", "max_steps", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every")
 
 
 def check_logger_names(names) -> None:

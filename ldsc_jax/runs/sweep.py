@@ -17,6 +17,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import signal
 from pathlib import Path
 from typing import Any, Callable
 
@@ -28,13 +29,13 @@ from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_fro
 from ldsc_jax.agents.ldsc import load_map_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
-from ldsc_jax.runs.lock import RunLock
+from ldsc_jax.runs.lock import LOCK_NAME, RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
-from ldsc_jax.runs.loop import Interrupted, interrupt_signals, run
+from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
-from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import COUNTS, BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.stats import summarize
@@ -129,7 +130,7 @@ def validate(sweep: SweepConfig) -> None:
             get_method(method)
         except ValueError as err:
             raise BadInput(str(err)) from None
-    for field in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every", "max_steps"):
+    for field in COUNTS:
         if getattr(sweep, field) < 1:
             raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
     check_loggers(sweep.loggers)
@@ -281,6 +282,8 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
                                                     initargs=(context.Value("i", 0), cores)) as pool, \
                 interrupt_signals():
             futures = {pool.submit(_run_cell, *cell): i for i, cell in pending}
+            workers = multiprocessing.active_children()     # the pool's, all started by the submits
+            broken = False
             try:
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
@@ -289,9 +292,31 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
                 for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
                     child.terminate()
                 raise
+            except concurrent.futures.process.BrokenProcessPool:
+                broken = True                      # the pool has sent SIGTERM to the other workers
+        if broken:                                 # every worker has ended now
+            if is_primary_process():
+                write_results(out, sweep)
+            raise RunDied(died_message(workers, [cell[2] for i, cell in pending if i not in summaries]))
     if is_primary_process():
         write_results(out, sweep)
     return [summaries[i] for i in sorted(summaries)]
+
+
+def died_message(workers: list, unfinished: list[Path]) -> str:
+    """What `RunDied` says: which run's worker died and how (a run whose lock its dead worker
+    still holds), and that the others were stopped."""
+    exits = {w.pid: w.exitcode for w in workers}
+    how = lambda code: (f"killed by {signal.Signals(-code).name}" if code is not None and code < 0
+                        else f"exit code {code}")
+    died = []
+    for run_dir in unfinished:
+        holder = RunLock(run_dir).holder() if (run_dir / LOCK_NAME).exists() else None
+        if holder is not None and exits.get(holder["pid"]) is not None:
+            died.append(f"{run_dir}: its worker process (pid {holder['pid']}) died ({how(exits[holder['pid']])})")
+    if not died:
+        died = [f"a worker process died ({', '.join(f'pid {pid}: {how(code)}' for pid, code in exits.items())})"]
+    return "; ".join(died) + "; the other unfinished runs were stopped, their checkpoints intact"
 
 
 def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
