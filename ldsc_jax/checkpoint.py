@@ -21,7 +21,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import sys
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -118,6 +120,17 @@ class _FailedSave(logging.Filter):
         return record.levelno < logging.ERROR
 
 
+def _quiet_abandoned_writes(previous):
+    """An unraisable-exception hook for a save, which `previous` handles but for one kind: a
+    write of orbax's threads in a save that failed (its error the caller reports) ends in an
+    event loop that orbax has closed meanwhile, a traceback each, during or after the save."""
+
+    def hook(unraisable) -> None:
+        if not (isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"):
+            previous(unraisable)
+    return hook
+
+
 class Checkpoints:
     """A directory of checkpoints indexed by training chunk."""
 
@@ -134,12 +147,18 @@ class Checkpoints:
         return list(self.manager.all_steps())
 
     def save(self, step: int, state: Any, meta: dict[str, Any]) -> None:
-        quiet, absl = _FailedSave(), logging.getLogger("absl")
+        quiet, absl, hook = _FailedSave(), logging.getLogger("absl"), sys.unraisablehook
         absl.addFilter(quiet)
+        sys.unraisablehook = _quiet_abandoned_writes(hook)
         try:
             self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_flat(state)),
                                                             meta=ocp.args.JsonSave(meta)))
             self.manager.wait_until_finished()
+        except BaseException:        # the abandoned writes end later too, some never awaited (a warning at exit)
+            warnings.filterwarnings("ignore", message="coroutine .* was never awaited", category=RuntimeWarning)
+            raise
+        else:
+            sys.unraisablehook = hook
         finally:
             absl.removeFilter(quiet)
 

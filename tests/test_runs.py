@@ -222,6 +222,35 @@ def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_st
     assert train_mod.main(["--out", str(out), "--resume"]) == 0
 
 
+FULL_DISK = """
+import resource, signal, sys
+from experiments import train
+from ldsc_jax.checkpoint import Checkpoints
+save = Checkpoints.save
+
+def full_disk(self, step, state, meta):        # orbax's own writes fail, in its threads, as on a full disk
+    if step < 2:
+        return save(self, step, state, meta)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.RLIM_INFINITY))
+    save(self, step, state, meta)
+Checkpoints.save = full_disk
+sys.exit(train.main(sys.argv[1:]))
+"""
+
+
+def test_a_full_disk_during_a_save_prints_only_our_line(tmp_path):
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-c", FULL_DISK, *ARGS, "--out", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 1, done.stderr[-3000:]
+    assert len(done.stderr.splitlines()) == 2, done.stderr[-5000:]
+    backend, error = done.stderr.splitlines()          # what it ran on, then the one error line
+    assert backend.startswith("jax ") and error.startswith(f"error: {out / 'checkpoints'}: cannot write checkpoint 2 (")
+    assert error.endswith("checkpoint 1 is intact")
+    assert Checkpoints(out / "checkpoints").all_steps() == [1]
+
+
 def test_a_signal_during_a_save_names_the_checkpoint_that_save_completed(tmp_path, monkeypatch):
     out = tmp_path / "run"
     save = Checkpoints.save
