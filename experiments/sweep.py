@@ -59,7 +59,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
-    p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=None,
+    p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=None,
                    help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
                         "methods side by side) or Weights & Biases; repeatable; kept on --resume")
     grid = p.add_mutually_exclusive_group()

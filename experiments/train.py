@@ -19,8 +19,8 @@ from typing import Sequence
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import (EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, check_checkpoint, is_fresh, load_run_config, run,
-                           validate_config)
+from ldsc_jax.runs import (EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, check_checkpoint, is_fresh, resume_settings,
+                           run, validate_config)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -43,7 +43,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
                    "of a previous run's checkpoint (its --out directory)")
-    p.add_argument("--logger", action="append", dest="loggers", choices=LOGGERS, default=[],
+    p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=[],
                    help="also log to TensorBoard (event files in OUT/tensorboard/) or Weights & Biases (OUT/wandb/; "
                         "WANDB_MODE=offline works without a network); repeatable; a resumed run keeps its loggers")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -51,14 +51,35 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def run_settings(args: argparse.Namespace):
-    """(config, spec, out) of the parsed command line; BadInput (or a ValueError naming the
-    file and field) for bad values, before anything is written."""
+# The options of a run's settings, as `resume_settings` names them (the rest say how to run it).
+SETTINGS = {"method": "method", "map": "map", "tree": "tree", "seeds": "seeds", "episodes": "episodes",
+            "max_steps": "max_steps", "chunk_steps": "chunk_steps", "eval_every": "eval_every",
+            "eval_episodes": "eval_episodes", "checkpoint_every": "checkpoint_every", "seed": "base_seed",
+            "init_from": "init_from", "loggers": "loggers"}
+
+
+def given(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The options that `argv` gives, without the defaults of the others."""
+    p = parser()
+    for action in p._actions:
+        action.default = argparse.SUPPRESS
+    return p.parse_args(argv)
+
+
+def run_settings(args: argparse.Namespace, explicit: argparse.Namespace | None = None):
+    """(config, spec, out) of the parsed command line (`explicit`: the options it gave, which a
+    resume checks against the run's); BadInput (or a ValueError naming the file and field) for
+    bad values, before anything is written."""
     out = Path(args.out)
     if args.resume:
         if not (out / "config.json").exists():
             raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
-        return (*load_run_config(out), out)
+        named = vars(explicit) if explicit is not None else {}
+        config, spec, notes = resume_settings(out, {SETTINGS[k]: v for k, v in named.items() if k in SETTINGS},
+                                              named.get("set", ()))
+        for note in notes:
+            print(note, file=sys.stderr)
+        return config, spec, out
     if not is_fresh(out):
         raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
                        "that run or choose another --out")
@@ -77,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         devices = device_args(args)     # first: jax.distributed starts before anything touches a device
-        config, spec, out = run_settings(args)
+        config, spec, out = run_settings(args, given(argv))
     except (BadInput, ValueError, OSError) as err:   # BadInput, LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

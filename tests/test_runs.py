@@ -155,6 +155,32 @@ def test_init_from_a_damaged_run_falls_back_or_refuses_in_one_line_leaving_nothi
     assert json.loads((out / "transfer.json").read_text())["init_from"] == str(source)
 
 
+def test_a_resume_refuses_other_settings_extends_a_budget_and_compiles_only_what_it_trains(straight, tmp_path,
+                                                                                          capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    saved = (out / "config.json").read_text()
+    assert train_mod.main(["--out", str(out), "--resume", "--seeds", "3", "--set", "ddpg.critic_lr=0.5",
+                           "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seeds 3 (the run has 2)" in err and "--set ddpg.critic_lr=0.5" in err, err
+    assert (out / "config.json").read_text() == saved
+    # A finished run given its own settings again: nothing to train, nothing compiled.
+    assert train_mod.main(["--out", str(out), "--resume", "--seeds", "2", "--no-progress"] + ARGS[-6:]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert again["compile_s"] == summary["compile_s"] and again["final_eval"] == summary["final_eval"]
+    # A larger budget is said and trained to; the run keeps it.
+    assert train_mod.main(["--out", str(out), "--resume", "--max-steps", "500", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "--max-steps 500: the run goes on from its last checkpoint to the larger budget (started with 400)" in err
+    extended = json.loads((out / "summary.json").read_text())
+    assert extended["chunks"] == summary["chunks"] + 1 and extended["env_steps_per_seed"] == 500
+    assert json.loads((out / "config.json").read_text())["run"]["max_steps"] == 500
+    assert train_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert json.loads((out / "summary.json").read_text())["chunks"] == extended["chunks"]
+
+
 def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight, tmp_path, capsys):
     summary, reference = straight
     out = tmp_path / "run"
@@ -202,6 +228,16 @@ def test_an_unwritable_out_is_one_line_exit_2(tmp_path, capsys, where):
                            "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+
+
+def test_an_unknown_logger_is_one_line_exit_2(tmp_path, capsys):
+    from experiments import sweep as sweep_mod
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + ["--logger", "nonsense", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "error: --logger nonsense: unknown logger; choose from tensorboard, wandb\n"
+    assert sweep_mod.main(["--logger", "nonsense", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "error: --logger nonsense: unknown logger; choose from tensorboard, wandb\n"
+    assert not out.exists()
 
 
 def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_stays(tmp_path, capsys, monkeypatch):

@@ -133,7 +133,9 @@ def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, so
             (out / name).unlink(missing_ok=True)
         forget(out)
     settings = job.settings
-    if not resuming and is_primary_process():   # the settings first, atomically: a folder with them can always resume
+    # The settings first, atomically: a folder with them can always resume; a resume that raised
+    # the budget (restore.resume_settings) records it.
+    if is_primary_process() and (not resuming or _saved_spec(out) != spec):
         _write(out / "config.json", json.dumps({"format": RUN_FORMAT, **settings}, indent=2))
     ckpt = Checkpoints(out / "checkpoints")
     loggers = job.loggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
@@ -176,7 +178,6 @@ def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after
     if on_start is not None:
         on_start()
     loggers.open(chunk * spec.chunk_steps if resuming else None)
-    trainer.compile()
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
     groups = np.zeros(trainer.n_seeds, int) if job.groups is None else np.asarray(job.groups)
     # The chunk at which each group reached its budget; its seeds then stay as they were.
@@ -196,6 +197,8 @@ def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after
         if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
             return {"interrupted": True, "chunk": chunk}
         episodes, steps = _progress_of(counts, frozen, active)
+        if done_chunks == 0:
+            trainer.compile()                   # only a run with a chunk left to train compiles
         t0, compiled_before = time.perf_counter(), trainer.compile_s
         state, log = trainer.train_chunk(state, None if active.all() else active)
         jax.block_until_ready(state.env_steps)
@@ -251,6 +254,11 @@ def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after
     if is_primary_process():
         _write(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def _saved_spec(out: Path) -> RunSpec:
+    """The run settings that `out`'s config.json holds."""
+    return RunSpec(**json.loads((out / "config.json").read_text())["run"])
 
 
 def _alive(frozen: FrozenSeeds, n: int) -> np.ndarray:

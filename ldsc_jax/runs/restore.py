@@ -3,12 +3,13 @@ run's options as the start of a new one (`--init-from`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Callable, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
-from ldsc_jax.agents.config import ExperimentConfig, config_from_dict
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, damaged_message,
                                  read_run_config, short_reason)
 from ldsc_jax.runs.spec import BadInput, RunSpec
@@ -54,6 +55,54 @@ def load_run_config(out: Path) -> tuple[ExperimentConfig, RunSpec]:
     """(config, spec) of the run in `out` from its config.json, or BadInput."""
     return read_saved(out / "config.json", "the run's settings",
                       lambda saved: (config_from_dict(saved["config"]), RunSpec(**saved["run"])))
+
+
+# What a resume may raise: the run then trains on from its last checkpoint to the larger budget.
+EXTENDABLE = ("episodes", "max_steps")
+
+
+def resume_settings(out: Path, given: dict[str, Any], overrides: Sequence[str] = ()
+                    ) -> tuple[ExperimentConfig, RunSpec, list[str]]:
+    """(config, spec, notes) of the run in `out` resumed with settings given again: `given`
+    maps ExperimentConfig fields (method, map, tree) and RunSpec fields to values, `overrides`
+    are `--set` items. A setting equal to the run's changes nothing; a larger `EXTENDABLE`
+    budget extends the run (each extension is a note); any other change is BadInput naming
+    every such setting."""
+    config, spec = load_run_config(out)
+    refused, notes, extended = [], [], {}
+    for name, value in given.items():
+        own = name in ("method", "map", "tree")
+        saved = getattr(config if own else spec, name)
+        value = tuple(value) if isinstance(saved, tuple) else value
+        if value == saved:
+            continue
+        flag = "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
+        if name in EXTENDABLE and value > saved:
+            extended[name] = value
+            notes.append(f"{out}: {flag} {value}: the run goes on from its last checkpoint to the larger budget "
+                         f"(started with {saved})")
+        else:
+            refused.append(f"{flag} {value} (the run has {saved})")
+    if overrides:
+        wanted, have = _flat(config_to_dict(apply_overrides(config, overrides))), _flat(config_to_dict(config))
+        refused += [f"--set {k.removeprefix('agent.')}={wanted[k]} (the run has {have[k]})"
+                    for k in wanted if wanted[k] != have[k]]
+    if refused:
+        raise BadInput(f"{out}: a resumed run keeps the settings it started with, but got {'; '.join(refused)}; "
+                       "start a new run in another --out for other settings (a resume may only raise "
+                       f"{' and '.join('--' + n.replace('_', '-') for n in EXTENDABLE)})")
+    return config, dataclasses.replace(spec, **extended), notes
+
+
+def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """{"ddpg.critic_lr": value, ...} of a nested config dict."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
 
 
 def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:
