@@ -39,6 +39,12 @@ from envs_mjx.layout import COLORS, MapSpec
 from envs_mjx.solver_loop import mjx_solver_loops
 
 
+SOLVERS = ("Newton", "CG")
+INTEGRATORS = ("Euler", "implicitfast")
+JACOBIANS = ("sparse", "dense")
+SOLVER_LOOPS = ("scan", "while")
+
+
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
     """Point-robot physics settings; the defaults are documented in the module docstring."""
@@ -64,6 +70,13 @@ class PhysicsConfig:
     unroll_line_search: bool = False  # unroll only MJX's line search: no loop-carried copies there (320 of a
                                       # step's 506 on Point Maze), at the default's compile time
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"timestep": "> 0", "frame_skip": "int >= 1", "max_speed": "> 0", "max_turn_rate": "> 0",
+              "kv_linear": "> 0", "kv_angular": "> 0", "mass": "> 0", "inertia": "> 0", "robot_radius": "> 0",
+              "solver_iterations": "int >= 1", "ls_iterations": "int >= 1", "solver": SOLVERS,
+              "integrator": INTEGRATORS, "jacobian": JACOBIANS, "solver_loop": SOLVER_LOOPS, "unroll": "bool",
+              "unroll_line_search": "bool"}
+
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"physics.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
@@ -82,12 +95,6 @@ class PhysicsConfig:
                 raise ValueError(f"physics.{name} must be a positive integer, got {value!r}")
         if not self.timestep > 0:
             raise ValueError(f"physics.timestep must be positive, got {self.timestep!r}")
-
-
-SOLVERS = ("Newton", "CG")
-INTEGRATORS = ("Euler", "implicitfast")
-JACOBIANS = ("sparse", "dense")
-SOLVER_LOOPS = ("scan", "while")
 
 
 GEOMETRY = ("geom_pos", "geom_size", "geom_aabb", "geom_rbound")   # the model leaves that differ between maps

@@ -49,6 +49,10 @@ class ClassifierConfig:
     # e.g. a single point or identical points; sklearn's "scale" also uses 1.0.
     fallback_gamma: float = 1.0
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"nu": "(0, 1]", "C": "> 0", "one_class_iters": "int >= 1", "two_class_iters": "int >= 1", "tol": "> 0",
+              "fallback_gamma": "> 0"}
+
 
 @struct.dataclass
 class RBFClassifier:

@@ -199,7 +199,8 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight
 
 def test_bad_sizes_exit_2_before_anything_is_created(tmp_path, capsys):
     for bad in ("ddpg.hidden=[0]", "option_dqn.hidden=[]", "ddpg.batch_size=0", "ddpg.actor_lr=-1",
-                "ddpg.actor_adam_eps=0", "global_actor_wait_hits=-1"):
+                "ddpg.actor_adam_eps=0", "global_actor_wait_hits=-1", "option_dqn.huber_delta=0", "ddpg.ou_sigma=-1",
+                "subgoal_dqn.eps_end=7", "ddpg.critic_weight_decay=-5"):
         out = tmp_path / bad.split("=")[0]
         assert train_mod.main(ARGS + ["--set", bad, "--out", str(out)]) == 2
         err = capsys.readouterr().err
@@ -238,6 +239,55 @@ def test_an_unknown_logger_is_one_line_exit_2(tmp_path, capsys):
     assert sweep_mod.main(["--logger", "nonsense", "--out", str(out)]) == 2
     assert capsys.readouterr().err == "error: --logger nonsense: unknown logger; choose from tensorboard, wandb\n"
     assert not out.exists()
+
+
+def out_of_range(rule) -> list:
+    """Values that break a setting's declared range (see validation.check_ranges)."""
+    if isinstance(rule, tuple):
+        return ["nonsense"]
+    if rule.startswith("null or "):
+        return out_of_range(rule.removeprefix("null or "))
+    simple = {"bool": [2], "text": ["", 5], "widths": [(), (0,), (64, -1)], "finite": [float("inf"), float("nan")]}
+    if rule in simple:
+        return simple[rule]
+    whole, rule = rule.startswith("int "), rule.removeprefix("int ")
+    if rule[0] in "([":
+        low, high = (float(x) for x in rule[1:-1].split(","))
+        return [low - 1 if rule[0] == "[" else low, high + 1 if rule[-1] == "]" else high]
+    op, bound = rule.split()
+    below = float(bound) if op == ">" else float(bound) - 1
+    return [int(below), 1.5, "7"] if whole else [below, float("inf"), "7"]
+
+
+def test_every_setting_declares_its_range_and_is_checked_against_it():
+    import copy
+    import dataclasses
+    from ldsc_jax.runs.validation import check_ranges
+
+    def settings(config, path=()):      # (path of names, rule) of every setting below `config`
+        names = [f.name for f in dataclasses.fields(config)]
+        assert sorted(type(config).RANGES) == sorted(names), type(config).__name__
+        for name in names:
+            rule = type(config).RANGES[name]
+            if rule == "section":
+                yield from settings(getattr(config, name), path + (name,))
+            else:
+                yield path + (name,), rule
+
+    def with_value(config, path, value):  # as a hand-written config.json could hold it (no constructor checks)
+        config = copy.copy(config)
+        object.__setattr__(config, path[0], value if len(path) == 1 else with_value(getattr(config, path[0]),
+                                                                                 path[1:], value))
+        return config
+    default = ExperimentConfig()
+    check_ranges(default)
+    found = list(settings(default))
+    assert len(found) > 90
+    for path, rule in found:
+        name = ".".join(p for p in path if p != "agent")
+        for value in out_of_range(rule):
+            with pytest.raises(runs.BadInput, match=f"^--set {name}="):
+                check_ranges(with_value(default, path, value))
 
 
 def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_stays(tmp_path, capsys, monkeypatch):

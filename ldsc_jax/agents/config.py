@@ -70,6 +70,17 @@ class LDSCConfig:
     subgoal_dqn: DQNConfig = DQNConfig(eps_linear_steps=150)  # at DSC's scale: a quarter of 200 episodes x ~3 decisions
     classifier: ClassifierConfig = ClassifierConfig()
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"max_options": "int >= 1", "option_timeout": "int >= 1", "global_option_steps": "int >= 1",
+              "gestation": "int >= 1", "positive_window": "int >= 1", "initiation_period": "int >= 1",
+              "example_capacity": "int >= 1", "start_memory": "int >= 1", "chain_coverage": "(0, 1]",
+              "replay_capacity": "int >= 1", "smdp_capacity": "int >= 1", "gamma": "(0, 1]",
+              "schedule_steps": "null or int >= 1", "intra_option": "bool", "option_init_q": "null or finite",
+              "option_updates": OPTION_UPDATES, "option_memory": "null or int >= 1", "option_init_updates": "int >= 0",
+              "global_noise_every_step": "bool", "global_actor_waits": "bool", "global_actor_wait_hits": "int >= 0",
+              "task_schedule": TASK_SCHEDULES, "curriculum_threshold": "(0, 1]", "follow_plan": "null or bool",
+              "ddpg": "section", "option_dqn": "section", "subgoal_dqn": "section", "classifier": "section"}
+
     def __post_init__(self):
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
                      "initiation_period", "example_capacity", "start_memory", "replay_capacity", "smdp_capacity"):
@@ -133,6 +144,10 @@ class ExperimentConfig:
     physics: PhysicsConfig = PhysicsConfig()   # MJX settings of the point robot (envs_mjx.point_robot)
     agent: LDSCConfig = LDSCConfig()
     option_critic: OptionCriticConfig = OptionCriticConfig()
+
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"method": tuple(METHODS), "map": "text", "tree": "null or text", "time_limit": "null or int >= 1",
+              "physics": "section", "agent": "section", "option_critic": "section"}
 
     def __post_init__(self):
         if self.method not in METHODS:

@@ -69,6 +69,12 @@ class OptionCriticConfig:
     log_std_min: float = -5.0    # clip of the policies' log-std (as in SAC)
     log_std_max: float = 2.0
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"n_options": "int >= 1", "hidden": "widths", "critic_hidden": "widths", "lr": "> 0",
+              "batch_size": "int >= 1", "gamma": "(0, 1]", "tau": "(0, 1]", "termination_reg": ">= 0",
+              "entropy": ">= 0", "replay_capacity": "int >= 1", "eps_start": "[0, 1]", "eps_end": "[0, 1]",
+              "eps_decay_steps": "int >= 1", "log_std_min": "finite", "log_std_max": "finite"}
+
     def __post_init__(self):
         for name in ("n_options", "batch_size", "replay_capacity", "eps_decay_steps"):
             value = getattr(self, name)

@@ -46,6 +46,13 @@ class DDPGConfig:
     preact_l2: float = 0.01  # actor loss += preact_l2 * mean(z(s)^2), z the pre-tanh output (keeps tanh
                              # unsaturated; DSC has none; docs/RESULTS.md, session 11)
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"hidden": "widths", "actor_norm": ACTOR_NORMS, "actor_lr": "> 0", "actor_adam_eps": "> 0",
+              "critic_lr": "> 0", "critic_weight_decay": ">= 0", "tau": "(0, 1]", "batch_size": "int >= 1",
+              "ou_theta": ">= 0", "ou_sigma": ">= 0", "ou_dt": "> 0", "ou_reset": "bool", "eps_start": ">= 0",
+              "eps_decay": ">= 0", "eps_decay_option": ">= 0", "eps_min": ">= 0", "action_l2": ">= 0",
+              "preact_l2": ">= 0"}
+
     def __post_init__(self):
         if self.actor_norm not in ACTOR_NORMS:
             raise ValueError(f"DDPGConfig.actor_norm must be one of {', '.join(ACTOR_NORMS)}, got {self.actor_norm!r}")

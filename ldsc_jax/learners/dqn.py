@@ -38,6 +38,10 @@ class DQNConfig:
     eps_linear_steps: int = 50_000
     eps_mult: float = 0.999
 
+    # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
+    RANGES = {"hidden": "widths", "lr": "> 0", "tau": "(0, 1]", "batch_size": "int >= 1", "huber_delta": "> 0",
+              "eps_start": "[0, 1]", "eps_end": "[0, 1]", "eps_linear_steps": "int >= 1", "eps_mult": "(0, 1]"}
+
 
 @struct.dataclass
 class DQNState:

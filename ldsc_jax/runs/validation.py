@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import envs_mjx
@@ -12,40 +13,63 @@ from ldsc_jax.agents.methods import get_method
 from ldsc_jax.runs.spec import BadInput
 
 
-# Fields that must be strictly positive wherever they appear (learning rates, batch sizes, target rates).
-POSITIVE = ("lr", "actor_lr", "critic_lr", "batch_size", "tau", "actor_adam_eps")
-
-
 def validate_config(config: ExperimentConfig) -> None:
-    """Check every numeric setting and load the map (and the tree of a method that reads one)
-    now, so bad input fails before any compile or write (BadInput, or LayoutError/TreeError:
-    ValueErrors naming the file and field)."""
+    """Check every setting against its declared range and load the map (and the tree of a
+    method that reads one) now, so bad input fails before any compile or write (BadInput, or
+    LayoutError/TreeError: ValueErrors naming the file and field)."""
     get_method(config.method)
-    check_numbers(config)
+    check_ranges(config)
     env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics)
     if get_method(config.method).uses_tree:
         load_env_tree(env, config.tree)
 
 
-def check_numbers(config, prefix: str = "") -> None:
-    """BadInput for a setting no run can use: a layer width below 1, a negative integer, a NaN
-    or infinite number, a non-positive learning rate, batch size or target rate."""
+def check_ranges(config, prefix: str = "") -> None:
+    """BadInput naming the first setting of `config` (a config dataclass, and every section in
+    it) that is outside the range its class declares in `RANGES`: a rule as text ("> 0",
+    ">= 0", "int >= 1", "(0, 1]", "[0, 1]", "finite", "bool", "text", "widths": positive layer
+    widths; "null or RULE"; "section": a nested config) or a tuple of the allowed values."""
     for field in dataclasses.fields(config):
         value, name = getattr(config, field.name), prefix + field.name
-        if dataclasses.is_dataclass(value):   # the agent's fields are named as --set takes them, unprefixed
-            check_numbers(value, prefix if field.name == "agent" else name + ".")
-        elif isinstance(value, (tuple, list)) and all(isinstance(v, int) for v in value):
-            if not value or min(value) < 1:
-                raise BadInput(f"--set {name}={list(value)}: layer widths must be positive integers, "
-                               f"e.g. {name}=[64,64]")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+        rule = type(config).RANGES[field.name]
+        if rule == "section":   # the agent's fields are named as --set takes them, unprefixed
+            check_ranges(value, prefix if field.name == "agent" else name + ".")
             continue
-        elif not math.isfinite(value):
-            raise BadInput(f"--set {name}={value}: must be a finite number")
-        elif isinstance(value, int) and value < 0:
-            raise BadInput(f"--set {name}={value}: must be a non-negative integer")
-        elif field.name in POSITIVE and value <= 0:
-            raise BadInput(f"--set {name}={value}: must be positive")
+        problem = range_problem(rule, value)
+        if problem:
+            shown = json.dumps(list(value) if isinstance(value, tuple) else value)
+            raise BadInput(f"--set {name}={shown}: {problem}")
+
+
+def range_problem(rule, value) -> str | None:
+    """Why `value` breaks `rule` (see `check_ranges`), or None if it does not."""
+    if isinstance(rule, tuple):
+        return None if value in rule else f"must be one of {', '.join(map(str, rule))}"
+    if rule.startswith("null or "):
+        return None if value is None else range_problem(rule.removeprefix("null or "), value)
+    if rule == "bool":
+        return None if isinstance(value, bool) else "must be true or false"
+    if rule == "text":
+        return None if isinstance(value, str) and value else "must be a non-empty text"
+    integer = lambda v: isinstance(v, int) and not isinstance(v, bool)
+    if rule == "widths":
+        ok = isinstance(value, (tuple, list)) and value and all(integer(w) and w >= 1 for w in value)
+        return None if ok else "layer widths must be positive integers, e.g. [64,64]"
+    whole = rule.startswith("int ")
+    rule = rule.removeprefix("int ")
+    if not (integer(value) if whole else integer(value) or isinstance(value, float)):
+        return "must be an integer" if whole else "must be a number"
+    if not math.isfinite(value):
+        return "must be a finite number"
+    if rule == "finite":
+        return None
+    if rule[0] in "([":
+        low, high = (float(x) for x in rule[1:-1].split(","))
+        inside = (low < value if rule[0] == "(" else low <= value) and (value < high if rule[-1] == ")" else value <= high)
+        return None if inside else f"must be in {rule}"
+    op, bound = rule.split()
+    inside = value > float(bound) if op == ">" else value >= float(bound)
+    return None if inside else f"must be {'an integer ' if whole else ''}{rule}"
 
 
 def resolve_devices(devices: str | int | None, distributed: bool = False) -> int | None:
