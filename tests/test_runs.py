@@ -408,6 +408,35 @@ def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwi
     assert row["frozen_seeds"] == 1 and row["success_mean"] == 100 * ev["success_rate"][0]
 
 
+def test_one_diverging_seed_of_a_run_leaves_the_others_bitwise_the_same(straight, tmp_path, monkeypatch, capsys):
+    import jax.numpy as jnp
+    import numpy as np
+    from ldsc_jax.runs.health import FrozenSeeds
+    summary, reference = straight
+    after_chunk = FrozenSeeds.after_chunk
+
+    def diverge_seed_1(self, state, chunk, desc=None):     # seed 1's actor becomes NaN in chunk 2
+        if chunk == 2:
+            poison = lambda x: x.at[1].set(jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x
+            state = state.replace(learners=state.learners.replace(
+                actor_params=jax.tree.map(poison, state.learners.actor_params)))
+        return after_chunk(self, state, chunk, desc)
+    monkeypatch.setattr(FrozenSeeds, "after_chunk", diverge_seed_1)
+    out = tmp_path / "run"
+    config, spec = config_and_spec()
+    diverged = runs.run(config, spec, out, progress=False)
+    assert "seed 1: parameters became NaN or Inf in chunk 2" in capsys.readouterr().err
+    assert diverged["frozen_seeds"] == {"1": 2} and diverged["final_eval"]["success_rate"][1] is None
+    rows = lambda run_dir, seed: [r for r in map(json.loads, (run_dir / "episodes.jsonl").read_text().splitlines())
+                                  if r["seed"] == seed]
+    assert rows(out, 0) == rows(reference, 0) and max(r["chunk"] for r in rows(out, 1)) <= 2
+    for key in ("success_rate", "steps"):
+        assert diverged["final_eval"][key][0] == summary["final_eval"][key][0]
+    (_, healthy, _), (_, mixed, _) = runs.load(reference), runs.load(out)
+    for x, y in zip(jax.tree.leaves(healthy), jax.tree.leaves(mixed)):
+        np.testing.assert_array_equal(np.asarray(x)[0], np.asarray(y)[0])
+
+
 def test_checkpoint_saves_log_no_orbax_wait_warning(tmp_path, monkeypatch, caplog):
     # Checkpoints.save waits for each save; orbax would then warn on the next save that it had
     # to wait for the previous one. Threshold 0: orbax's warning fires on every save.
