@@ -181,6 +181,30 @@ def test_a_killed_sweep_worker_is_named_and_the_sweep_resumes(finished_sweep, tm
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
 
 
+def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    sweep = tiny_sweep(grid=True, episodes=6)
+    reference, out = tmp_path / "reference", tmp_path / "out"
+    sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
+    args = [a for a in sweep_args(sweep, out) if a not in ("--no-grid", "--jobs", "2")] + ["--grid", "--jobs", "1"]
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *args], cwd=Path(__file__).parent.parent,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "grid" / "episodes.jsonl"
+    while proc.poll() is None and not (log.exists() and log.stat().st_size):   # the first chunk is logged
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    for method in sweep.methods:
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
+
+
 def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep, tmp_path):
     """A default changed between start and resume does not change a started run: the sweep
     reads each started run's config.json (and a grid's its own), not today's defaults."""

@@ -162,6 +162,19 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     (lost / "summary.json").unlink(), (lost / "episodes.jsonl").unlink()
     again = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
     assert strip(again[1]) == strip(straight[1]) and (lost / "episodes.jsonl").read_text() == before
+    # So is one whose grid's final checkpoint was damaged meanwhile: the grid moves that checkpoint
+    # aside and trains again from the newest intact one, to the same cell runs.
+    from ldsc_jax.checkpoint import Checkpoints
+    from tests.test_runs import cut_in_half
+    grid_dir = tmp_path / "a" / "grid"
+    final = max(Checkpoints(grid_dir / "checkpoints").all_steps())
+    cut_in_half(grid_dir / "checkpoints" / str(final))
+    (lost / "summary.json").unlink()
+    again = run_grid(grid_cells(tmp_path / "a"), spec, grid_dir, resume=True, progress=False)
+    assert [strip(s) for s in again] == [strip(s) for s in straight] and (lost / "episodes.jsonl").read_text() == before
+    assert (grid_dir / "checkpoints-damaged" / str(final)).is_dir()
+    assert Checkpoints(grid_dir / "checkpoints").restore_meta(final)["chunk"] == final   # saved again
+    assert (grid_dir / "summary.json").exists()
 
 
 def test_sweeps_group_the_ldsc_family_into_grid_programs():

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -20,12 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
-from ldsc_jax.checkpoint import RUN_FORMAT, Checkpoints, run_meta
+from ldsc_jax.checkpoint import RUN_FORMAT, Checkpoints, DamagedCheckpointError, run_meta
 from ldsc_jax.runs import logs
 from ldsc_jax.runs.loggers import RunLoggers, forget
 from ldsc_jax.runs.loop import Job, interrupt_signals, run_job
 from ldsc_jax.runs.restore import has_checkpoint
-from ldsc_jax.runs.spec import RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.train import GridTrainer
 
@@ -56,14 +57,11 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
               map="grid", method="grid",
               loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings),
               groups=trainer.element_cell)
-    if (out / "summary.json").exists():            # trained; the cells' folders are still to be written
+    trained = (out / "summary.json").exists()
+    if trained and _final_state(job, out):         # the cells' folders are still to be written
         summary = json.loads((out / "summary.json").read_text())
-        ckpt = Checkpoints(out / "checkpoints")
-        try:
-            job.final_state, _ = ckpt.restore(trainer.abstract_state())
-        finally:
-            ckpt.close()
     else:
+        resume = resume or trained                 # a trained grid whose final checkpoint was lost trains again
         out.mkdir(parents=True, exist_ok=True)
         resuming = resume and has_checkpoint(out / "checkpoints")
         with interrupt_signals() as signals:
@@ -73,6 +71,29 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
             return None
     return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_spec)
             for c in range(len(cells))]
+
+
+def _final_state(job: Job, out: Path) -> bool:
+    """Restore the final state of the trained grid in `out` into `job`; False if its final
+    checkpoint cannot be read (each unreadable one is moved aside, saying so, and summary.json
+    removed: the grid trains again from its newest intact checkpoint, to the same state)."""
+    final = json.loads((out / "summary.json").read_text())["chunks"]
+    ckpt = Checkpoints(out / "checkpoints")
+    try:
+        state, _, step, skipped = ckpt.restore_intact(job.trainer.abstract_state())
+        for bad, reason in skipped:
+            aside = ckpt.set_aside(bad)
+            print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); moved to {aside}; "
+                  f"training again from checkpoint {step}", file=sys.stderr)
+    except DamagedCheckpointError as err:
+        raise BadInput(str(err)) from None
+    finally:
+        ckpt.close()
+    if step != final:
+        (out / "summary.json").unlink()
+        return False
+    job.final_state = state
+    return True
 
 
 class CellLoggers:
