@@ -27,7 +27,8 @@ from typing import Sequence
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
-from ldsc_jax.runs.sweep import PRESETS, SweepConfig, load_sweep_config, sweep_from_dict, sweep_run, validate
+from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, sweep_from_dict, sweep_run,
+                                 validate)
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -70,7 +71,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
                       help="train every run as its own program, in its own worker process (--jobs); the default "
                            "on a CPU with several cores, where that is faster")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
-    p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints, with "
+                   "its settings (others given again are refused)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="runs trained at once, one process each (default: one per CPU core on the CPU, "
@@ -81,10 +83,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
         raise BadInput(f"--jobs must be a positive integer, got {args.jobs}")
     devices = device_args(args)
     out = Path(args.out or f"runs/sweep-{args.preset}")
+    given = {k: v for k, v in vars(args).items()
+             if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
         sweep = load_sweep_config(out)
+        check_resumed(sweep, given, args.set or ())
         return sweep, out, True, not args.no_progress, devices, args.jobs
     if not is_fresh(out):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
@@ -99,8 +104,6 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             extra = sorted(set(data) - names) if isinstance(data, dict) else ["(not an object)"]
             raise BadInput(f"{args.config}: unknown field {extra[0]!r}; fields are {', '.join(sorted(names))}")
         sweep = sweep_from_dict({**dataclasses.asdict(sweep), **data})
-    given = {k: v for k, v in vars(args).items()
-             if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
     if args.set is not None:
         given["overrides"] = (*sweep.overrides, *args.set)
     if args.loggers is not None:

@@ -40,7 +40,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field (agent fields need no agent. prefix), e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out, with the "
+                   "run's settings (others given again are refused; a larger --episodes or --max-steps extends it)")
     p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
                    "of a previous run's checkpoint (its --out directory)")
     p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=[],

@@ -110,6 +110,16 @@ def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_swee
     assert (out / "tiny_room" / "ldsc" / "episodes.jsonl").read_text() == before
 
 
+def test_a_resumed_sweep_refuses_other_settings(finished_sweep, capsys):
+    _, out = finished_sweep
+    saved = (out / "sweep.json").read_text()
+    assert sweep_mod.main(["--out", str(out), "--resume", "--seeds", "3", "--set", "ddpg.critic_lr=0.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seeds 3, --set ddpg.critic_lr=0.5;" in err, err
+    assert (out / "sweep.json").read_text() == saved
+    assert sweep_mod.main(["--out", str(out), "--resume", "--seeds", "2", "--no-progress"]) == 0
+
+
 def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     # The uninterrupted run is the finished sweep's ldsc run (3 chunks; the programs of the
     # same config are in the compile cache): stopped after chunk 1 and resumed, this run
@@ -137,10 +147,10 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
 
 
-def sweep_args(sweep, out) -> list[str]:
-    """The command line of `sweep` (a `tiny_sweep`) into `out`, one worker process per run."""
+def sweep_args(sweep, out, grid=("--no-grid", "--jobs", "2")) -> list[str]:
+    """The command line of `sweep` (a `tiny_sweep`) into `out`; by default one worker process per run."""
     args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
-            "--no-grid", "--jobs", "2", "--no-progress", "--out", str(out)]
+            *grid, "--no-progress", "--out", str(out)]
     for name in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"):
         args += [f"--{name.replace('_', '-')}", str(getattr(sweep, name))]
     return args + [a for o in sweep.overrides for a in ("--set", o)]
@@ -190,12 +200,12 @@ def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_pa
     sweep = tiny_sweep(grid=True, episodes=6)
     reference, out = tmp_path / "reference", tmp_path / "out"
     sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
-    args = [a for a in sweep_args(sweep, out) if a not in ("--no-grid", "--jobs", "2")] + ["--grid", "--jobs", "1"]
-    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *args], cwd=Path(__file__).parent.parent,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--grid", "--jobs", "1"))],
+                            cwd=Path(__file__).parent.parent, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     log = out / "grid" / "episodes.jsonl"
     while proc.poll() is None and not (log.exists() and log.stat().st_size):   # the first chunk is logged
         time.sleep(0.02)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished

@@ -145,6 +145,19 @@ def validate(sweep: SweepConfig) -> None:
             check_init_from(make_train(config, sweep.seeds), Path(init_from))
 
 
+def check_resumed(sweep: SweepConfig, given: dict[str, Any], overrides=()) -> None:
+    """BadInput naming every setting given again to the resumed `sweep` with another value
+    (`given`: SweepConfig fields; `overrides`: --set items): a resumed sweep keeps the settings
+    it started with."""
+    flag = lambda name: "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
+    differ = [f"{flag(k)} {v}" for k, v in given.items()
+              if (tuple(dict.fromkeys(v)) if isinstance(v, list) else v) != getattr(sweep, k)]
+    differ += [f"--set {o}" for o in overrides if o not in sweep.overrides]
+    if differ:
+        raise BadInput(f"a resumed sweep keeps the settings it started with (its sweep.json), but got "
+                       f"{', '.join(differ)}; start a new sweep in another --out for other settings")
+
+
 def default_jobs(runs: int) -> int:
     """Worker processes for `runs` runs: one per CPU core (at most one per run) when JAX runs on
     the CPU, where one process keeps about 1.5 cores busy; 1 on an accelerator, which one
