@@ -191,25 +191,43 @@ def test_a_killed_sweep_worker_is_named_and_the_sweep_resumes(finished_sweep, tm
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
 
 
-def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_path):
+def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_path, capsys):
     import os
     import signal
     import subprocess
     import sys
     import time
-    sweep = tiny_sweep(grid=True, episodes=6)
+    from ldsc_jax.checkpoint import Checkpoints
+    from tests.test_runs import cut_in_half
+    sweep = tiny_sweep(grid=True, episodes=10)
     reference, out = tmp_path / "reference", tmp_path / "out"
     sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
     proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--grid", "--jobs", "1"))],
                             cwd=Path(__file__).parent.parent, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     log = out / "grid" / "episodes.jsonl"
-    while proc.poll() is None and not (log.exists() and log.stat().st_size):   # the first chunk is logged
+
+    def chunks_logged() -> int:
+        rows = []
+        for line in (log.read_text().splitlines() if log.exists() else []):
+            try:
+                rows.append(json.loads(line)["chunk"])
+            except (ValueError, KeyError):
+                pass                         # a line being written
+        return max(rows, default=0)
+    while proc.poll() is None and chunks_logged() < 3:     # chunk 3 trained: checkpoints 1 and 2 are complete
         time.sleep(0.02)
     assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished
+    # ... and its newest grid checkpoint damaged: the resume moves it aside and goes on from an older one.
+    store = Checkpoints(out / "grid" / "checkpoints")
+    newest = max(store.all_steps())
+    store.close()
+    cut_in_half(out / "grid" / "checkpoints" / str(newest))
     assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert f"checkpoint {newest} cannot be read" in capsys.readouterr().err
+    assert (out / "grid" / "checkpoints-damaged" / str(newest)).is_dir()
     for method in sweep.methods:
         for name in ("episodes.jsonl", "evals.jsonl"):
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()

@@ -166,9 +166,8 @@ def test_a_missing_logger_package_is_exit_2_before_anything_is_written(tmp_path,
     assert not out.exists()
     assert sweep_mod.main(["--logger", "tensorboard", "--out", str(out)]) == 2
     assert 'pip install -e ".[tensorboard]"' in capsys.readouterr().err and not out.exists()
-    with pytest.raises(SystemExit) as bad:
-        train_mod.main(ARGS + ["--logger", "mlflow", "--out", str(out)])
-    assert bad.value.code == 2 and "invalid choice: 'mlflow'" in capsys.readouterr().err
+    assert train_mod.main(ARGS + ["--logger", "mlflow", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "error: --logger mlflow: unknown logger; choose from tensorboard, wandb\n"
     with pytest.raises(runs.BadInput, match="unknown logger"):
         runs.RunSpec(loggers=("mlflow",))
 

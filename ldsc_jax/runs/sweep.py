@@ -29,7 +29,7 @@ from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_fro
 from ldsc_jax.agents.ldsc import load_map_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
-from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
@@ -324,7 +324,7 @@ def died_message(workers: list, unfinished: list[Path]) -> str:
                         else f"exit code {code}")
     died = []
     for run_dir in unfinished:
-        holder = RunLock(run_dir).holder() if (run_dir / LOCK_NAME).exists() else None
+        holder = RunLock(run_dir).holder()
         if holder is not None and exits.get(holder["pid"]) is not None:
             died.append(f"{run_dir}: its worker process (pid {holder['pid']}) died ({how(exits[holder['pid']])})")
     if not died:
