@@ -193,6 +193,16 @@ def test_sweep_refuses_to_overwrite_and_resume_skips_finished_runs(finished_swee
     assert (out / "tiny_room" / "ldsc" / "episodes.jsonl").read_text() == before
 
 
+def test_a_resumed_sweep_refuses_other_settings(finished_sweep, capsys):
+    _, out = finished_sweep
+    saved = (out / "sweep.json").read_text()
+    assert sweep_mod.main(["--out", str(out), "--resume", "--seeds", "3", "--set", "ddpg.critic_lr=0.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seeds 3, --set ddpg.critic_lr=0.5;" in err, err
+    assert (out / "sweep.json").read_text() == saved
+    assert sweep_mod.main(["--out", str(out), "--resume", "--seeds", "2", "--no-progress"]) == 0
+
+
 def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     # The uninterrupted run is the finished sweep's ldsc run (3 chunks; the programs of the
     # same config are in the compile cache): stopped after chunk 1 and resumed, this run
@@ -218,6 +228,92 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert inspect_mod.main([str(tmp_path / "c")]) == 0
     assert train_mod.main(["--out", str(tmp_path / "c"), "--resume", "--no-progress"]) == 0
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
+
+
+def sweep_args(sweep, out, grid=("--no-grid", "--jobs", "2")) -> list[str]:
+    """The command line of `sweep` (a `tiny_sweep`) into `out`; by default one worker process per run."""
+    args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
+            *grid, "--no-progress", "--out", str(out)]
+    for name in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"):
+        args += [f"--{name.replace('_', '-')}", str(getattr(sweep, name))]
+    return args + [a for o in sweep.overrides for a in ("--set", o)]
+
+
+def test_a_killed_sweep_worker_is_named_and_the_sweep_resumes(finished_sweep, tmp_path, capsys):
+    import os
+    import signal
+    import threading
+    import time
+    from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+    sweep, reference = finished_sweep
+    out, victim = tmp_path / "out", tmp_path / "out" / "tiny_room" / "dsc"
+    killed = []
+
+    def kill_the_dsc_worker():                  # kill -9 the pid in the dsc run's lock
+        deadline = time.time() + 300
+        while time.time() < deadline and not killed:
+            holder = RunLock(victim).holder()
+            if holder is not None:
+                os.kill(holder["pid"], signal.SIGKILL)
+                killed.append(holder["pid"])
+            time.sleep(0.05)
+    killer = threading.Thread(target=kill_the_dsc_worker)
+    killer.start()
+    try:
+        code = sweep_mod.main(sweep_args(sweep, out))
+    finally:
+        killer.join()
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert code == 1 and killed, err
+    assert err.startswith("error: ") and f"{victim}: its worker process (pid {killed[0]}) died (killed by SIGKILL)" in err
+    assert err.endswith(f"continue with: python -m experiments.sweep --out {out} --resume")
+    assert not (out / "tiny_room" / "ldsc" / LOCK_NAME).exists()          # the other run stopped cleanly
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    for method in sweep.methods:
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
+
+
+def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_path, capsys):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from ldsc_jax.checkpoint import Checkpoints
+    from tests.test_runs import cut_in_half
+    sweep = tiny_sweep(grid=True, episodes=10)
+    reference, out = tmp_path / "reference", tmp_path / "out"
+    sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--grid", "--jobs", "1"))],
+                            cwd=Path(__file__).parent.parent, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    log = out / "grid" / "episodes.jsonl"
+
+    def chunks_logged() -> int:
+        rows = []
+        for line in (log.read_text().splitlines() if log.exists() else []):
+            try:
+                rows.append(json.loads(line)["chunk"])
+            except (ValueError, KeyError):
+                pass                         # a line being written
+        return max(rows, default=0)
+    while proc.poll() is None and chunks_logged() < 3:     # chunk 3 trained: checkpoints 1 and 2 are complete
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished
+    # ... and its newest grid checkpoint damaged: the resume moves it aside and goes on from an older one.
+    store = Checkpoints(out / "grid" / "checkpoints")
+    newest = max(store.all_steps())
+    store.close()
+    cut_in_half(out / "grid" / "checkpoints" / str(newest))
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert f"checkpoint {newest} cannot be read" in capsys.readouterr().err
+    assert (out / "grid" / "checkpoints-damaged" / str(newest)).is_dir()
+    for method in sweep.methods:
+        for name in ("episodes.jsonl", "evals.jsonl"):
+            assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
 
 
 def test_a_resumed_sweep_keeps_the_settings_its_runs_started_with(finished_sweep, tmp_path):

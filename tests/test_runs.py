@@ -66,6 +66,25 @@ def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path, cap
     assert partial["interrupted"] and not (out / LOCK_NAME).exists()
 
 
+def test_a_lock_being_taken_is_never_removed_as_stale(tmp_path):
+    from ldsc_jax.runs.lock import RunLock
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / LOCK_NAME).write_text("")            # what a holder between creating the file and writing its pid leaves
+    with pytest.raises(runs.BadInput, match="names no process"):
+        RunLock(out).acquire()
+    assert (out / LOCK_NAME).read_text() == ""
+    (out / LOCK_NAME).unlink()
+    # The lock appears whole: whoever reads it, however soon, finds its holder.
+    first = RunLock(out)
+    first.acquire()
+    assert json.loads((out / LOCK_NAME).read_text())["pid"] == os.getpid()
+    with pytest.raises(runs.BadInput, match="another run is writing here"):
+        RunLock(out).acquire()
+    first.release()
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
 def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straight, tmp_path, capsys):
     summary, reference = straight
     out = tmp_path / "run"
@@ -86,6 +105,82 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straigh
     same_files(reference, out)
 
 
+def cut_in_half(checkpoint: Path):
+    """Every data file of a checkpoint's state cut to half its size (a damaged disk or copy)."""
+    for f in (checkpoint / "state").rglob("*"):
+        if f.is_file() and f.stat().st_size > 1:
+            f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+
+
+def test_a_resume_rewrites_a_damaged_final_checkpoint_and_moves_the_damaged_one_aside(straight, tmp_path, capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    final = max(Checkpoints(reference / "checkpoints").all_steps())
+    cut_in_half(out / "checkpoints" / str(final))
+    config, spec = config_and_spec()
+    resumed = runs.run(config, spec, out, resume=True, progress=False)
+    err = capsys.readouterr().err
+    assert f"checkpoint {final} cannot be read" in err and "checkpoints-damaged" in err
+    assert (out / "checkpoints-damaged" / str(final) / "state").is_dir()
+    assert resumed["final_eval"] == summary["final_eval"]
+    same_files(reference, out)
+    # Every checkpoint the run now holds reads back, the final one included.
+    for step in Checkpoints(out / "checkpoints").all_steps():
+        _, _, meta = runs.load(out, step)
+        assert meta["chunk"] == step
+    _, _, meta = runs.load(out)
+    assert meta["chunk"] == final and "cannot be read" not in capsys.readouterr().err
+
+
+def test_init_from_a_damaged_run_falls_back_or_refuses_in_one_line_leaving_nothing(straight, tmp_path, capsys):
+    _, reference = straight
+    source = tmp_path / "source"
+    shutil.copytree(reference, source)
+    steps = Checkpoints(source / "checkpoints").all_steps()
+    for step in steps:
+        cut_in_half(source / "checkpoints" / str(step))
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + ["--init-from", str(source), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: --init-from {source}: ") and "no checkpoint can be read" in err
+    assert not out.exists()
+    # With only the newest damaged, the run starts from the newest intact one, as a resume would.
+    shutil.rmtree(source)
+    shutil.copytree(reference, source)
+    cut_in_half(source / "checkpoints" / str(steps[-1]))
+    assert train_mod.main(ARGS + ["--init-from", str(source), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"checkpoint {steps[-1]} cannot be read" in err and f"using checkpoint {steps[-2]}" in err
+    assert json.loads((out / "transfer.json").read_text())["init_from"] == str(source)
+
+
+def test_a_resume_refuses_other_settings_extends_a_budget_and_compiles_only_what_it_trains(straight, tmp_path,
+                                                                                          capsys):
+    summary, reference = straight
+    out = tmp_path / "run"
+    shutil.copytree(reference, out)
+    saved = (out / "config.json").read_text()
+    assert train_mod.main(["--out", str(out), "--resume", "--seeds", "3", "--set", "ddpg.critic_lr=0.5",
+                           "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--seeds 3 (the run has 2)" in err and "--set ddpg.critic_lr=0.5" in err, err
+    assert (out / "config.json").read_text() == saved
+    # A finished run given its own settings again: nothing to train, nothing compiled.
+    assert train_mod.main(["--out", str(out), "--resume", "--seeds", "2", "--no-progress"] + ARGS[-6:]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert again["compile_s"] == summary["compile_s"] and again["final_eval"] == summary["final_eval"]
+    # A larger budget is said and trained to; the run keeps it.
+    assert train_mod.main(["--out", str(out), "--resume", "--max-steps", "500", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "--max-steps 500: the run goes on from its last checkpoint to the larger budget (started with 400)" in err
+    extended = json.loads((out / "summary.json").read_text())
+    assert extended["chunks"] == summary["chunks"] + 1 and extended["env_steps_per_seed"] == 500
+    assert json.loads((out / "config.json").read_text())["run"]["max_steps"] == 500
+    assert train_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert json.loads((out / "summary.json").read_text())["chunks"] == extended["chunks"]
+
+
 def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight, tmp_path, capsys):
     summary, reference = straight
     out = tmp_path / "run"
@@ -104,11 +199,95 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over_on_resume(straight
 
 def test_bad_sizes_exit_2_before_anything_is_created(tmp_path, capsys):
     for bad in ("ddpg.hidden=[0]", "option_dqn.hidden=[]", "ddpg.batch_size=0", "ddpg.actor_lr=-1",
-                "ddpg.actor_adam_eps=0", "global_actor_wait_hits=-1"):
+                "ddpg.actor_adam_eps=0", "global_actor_wait_hits=-1", "option_dqn.huber_delta=0", "ddpg.ou_sigma=-1",
+                "subgoal_dqn.eps_end=7", "ddpg.critic_weight_decay=-5"):
         out = tmp_path / bad.split("=")[0]
         assert train_mod.main(ARGS + ["--set", bad, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error:") and err.count("\n") == 1 and not out.exists(), (bad, err)
+
+
+@pytest.mark.parametrize("flag,value", [("--max-steps", "-1"), ("--max-steps", "0"), ("--episodes", "0"),
+                                        ("--seeds", "-2")])
+def test_every_count_is_checked_before_anything_starts(tmp_path, capsys, flag, value):
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + [flag, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {flag} must be a positive integer, got {value}\n" and not out.exists()
+
+
+@pytest.mark.parametrize("where", ["file/sub", "file"])
+def test_an_unwritable_out_is_one_line_exit_2(tmp_path, capsys, where):
+    from experiments import sweep as sweep_mod
+    (tmp_path / "file").write_text("not a folder")
+    out = tmp_path / where
+    assert train_mod.main(ARGS + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert (tmp_path / "file").read_text() == "not a folder"
+    assert sweep_mod.main(["--maps", str(DATA / "tiny_room.toml"), "--methods", "ddpg", "--out", str(out),
+                           "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+
+
+def test_an_unknown_logger_is_one_line_exit_2(tmp_path, capsys):
+    from experiments import sweep as sweep_mod
+    out = tmp_path / "run"
+    assert train_mod.main(ARGS + ["--logger", "nonsense", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "error: --logger nonsense: unknown logger; choose from tensorboard, wandb\n"
+    assert sweep_mod.main(["--logger", "nonsense", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "error: --logger nonsense: unknown logger; choose from tensorboard, wandb\n"
+    assert not out.exists()
+
+
+def out_of_range(rule) -> list:
+    """Values that break a setting's declared range (see validation.check_ranges)."""
+    if isinstance(rule, tuple):
+        return ["nonsense"]
+    if rule.startswith("null or "):
+        return out_of_range(rule.removeprefix("null or "))
+    simple = {"bool": [2], "text": ["", 5], "widths": [(), (0,), (64, -1)], "finite": [float("inf"), float("nan")]}
+    if rule in simple:
+        return simple[rule]
+    whole, rule = rule.startswith("int "), rule.removeprefix("int ")
+    if rule[0] in "([":
+        low, high = (float(x) for x in rule[1:-1].split(","))
+        return [low - 1 if rule[0] == "[" else low, high + 1 if rule[-1] == "]" else high]
+    op, bound = rule.split()
+    below = float(bound) if op == ">" else float(bound) - 1
+    return [int(below), 1.5, "7"] if whole else [below, float("inf"), "7"]
+
+
+def test_every_setting_declares_its_range_and_is_checked_against_it():
+    import copy
+    import dataclasses
+    from ldsc_jax.runs.validation import check_ranges
+
+    def settings(config, path=()):      # (path of names, rule) of every setting below `config`
+        names = [f.name for f in dataclasses.fields(config)]
+        assert sorted(type(config).RANGES) == sorted(names), type(config).__name__
+        for name in names:
+            rule = type(config).RANGES[name]
+            if rule == "section":
+                yield from settings(getattr(config, name), path + (name,))
+            else:
+                yield path + (name,), rule
+
+    def with_value(config, path, value):  # as a hand-written config.json could hold it (no constructor checks)
+        config = copy.copy(config)
+        object.__setattr__(config, path[0], value if len(path) == 1 else with_value(getattr(config, path[0]),
+                                                                                 path[1:], value))
+        return config
+    default = ExperimentConfig()
+    check_ranges(default)
+    found = list(settings(default))
+    assert len(found) > 90
+    for path, rule in found:
+        name = ".".join(p for p in path if p != "agent")
+        for value in out_of_range(rule):
+            with pytest.raises(runs.BadInput, match=f"^--set {name}="):
+                check_ranges(with_value(default, path, value))
 
 
 def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_stays(tmp_path, capsys, monkeypatch):
@@ -127,6 +306,52 @@ def test_a_failed_checkpoint_write_is_one_line_exit_1_and_the_last_checkpoint_st
     monkeypatch.setattr(Checkpoints, "save", save)
     assert Checkpoints(out / "checkpoints").all_steps() == [1]
     assert train_mod.main(["--out", str(out), "--resume"]) == 0
+
+
+FULL_DISK = """
+import resource, signal, sys
+from experiments import train
+from ldsc_jax.checkpoint import Checkpoints
+save = Checkpoints.save
+
+def full_disk(self, step, state, meta):        # orbax's own writes fail, in its threads, as on a full disk
+    if step < 2:
+        return save(self, step, state, meta)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.RLIM_INFINITY))
+    save(self, step, state, meta)
+Checkpoints.save = full_disk
+sys.exit(train.main(sys.argv[1:]))
+"""
+
+
+def test_a_full_disk_during_a_save_prints_only_our_line(tmp_path):
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-c", FULL_DISK, *ARGS, "--out", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 1, done.stderr[-3000:]
+    assert len(done.stderr.splitlines()) == 2, done.stderr[-5000:]
+    backend, error = done.stderr.splitlines()          # what it ran on, then the one error line
+    assert backend.startswith("jax ") and error.startswith(f"error: {out / 'checkpoints'}: cannot write checkpoint 2 (")
+    assert error.endswith("checkpoint 1 is intact")
+    assert Checkpoints(out / "checkpoints").all_steps() == [1]
+
+
+def test_a_signal_during_a_save_names_the_checkpoint_that_save_completed(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    save = Checkpoints.save
+
+    def terminated_while_saving(self, step, state, meta):
+        if step == 2:
+            os.kill(os.getpid(), signal.SIGTERM)       # arrives while the save is in progress
+        save(self, step, state, meta)
+    monkeypatch.setattr(Checkpoints, "save", terminated_while_saving)
+    config, spec = config_and_spec()
+    with pytest.raises(runs.Interrupted) as stopped:
+        runs.run(config, spec, out, progress=False)
+    assert stopped.value.signum == signal.SIGTERM and Checkpoints(out / "checkpoints").all_steps() == [1, 2]
+    line = runs.interrupted_line(stopped.value, "RESUME")
+    assert line == "interrupted (SIGTERM); checkpoint 2 is the last one; continue with: RESUME"
 
 
 def test_ctrl_c_stops_with_exit_130_and_names_the_resume_command(tmp_path):
@@ -181,6 +406,35 @@ def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwi
     episodes = [dict(seed=s, episode=0, success=True, episode_return=-5.0) for s in (0, 1)]
     row = table_rows([dict(map="tiny_room", method="ddpg", summary=summary, episodes=episodes)])[0]
     assert row["frozen_seeds"] == 1 and row["success_mean"] == 100 * ev["success_rate"][0]
+
+
+def test_one_diverging_seed_of_a_run_leaves_the_others_bitwise_the_same(straight, tmp_path, monkeypatch, capsys):
+    import jax.numpy as jnp
+    import numpy as np
+    from ldsc_jax.runs.health import FrozenSeeds
+    summary, reference = straight
+    after_chunk = FrozenSeeds.after_chunk
+
+    def diverge_seed_1(self, state, chunk, desc=None):     # seed 1's actor becomes NaN in chunk 2
+        if chunk == 2:
+            poison = lambda x: x.at[1].set(jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x
+            state = state.replace(learners=state.learners.replace(
+                actor_params=jax.tree.map(poison, state.learners.actor_params)))
+        return after_chunk(self, state, chunk, desc)
+    monkeypatch.setattr(FrozenSeeds, "after_chunk", diverge_seed_1)
+    out = tmp_path / "run"
+    config, spec = config_and_spec()
+    diverged = runs.run(config, spec, out, progress=False)
+    assert "seed 1: parameters became NaN or Inf in chunk 2" in capsys.readouterr().err
+    assert diverged["frozen_seeds"] == {"1": 2} and diverged["final_eval"]["success_rate"][1] is None
+    rows = lambda run_dir, seed: [r for r in map(json.loads, (run_dir / "episodes.jsonl").read_text().splitlines())
+                                  if r["seed"] == seed]
+    assert rows(out, 0) == rows(reference, 0) and max(r["chunk"] for r in rows(out, 1)) <= 2
+    for key in ("success_rate", "steps"):
+        assert diverged["final_eval"][key][0] == summary["final_eval"][key][0]
+    (_, healthy, _), (_, mixed, _) = runs.load(reference), runs.load(out)
+    for x, y in zip(jax.tree.leaves(healthy), jax.tree.leaves(mixed)):
+        np.testing.assert_array_equal(np.asarray(x)[0], np.asarray(y)[0])
 
 
 def test_checkpoint_saves_log_no_orbax_wait_warning(tmp_path, monkeypatch, caplog):
