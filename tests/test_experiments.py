@@ -274,6 +274,41 @@ def test_a_killed_sweep_worker_is_named_and_the_sweep_resumes(finished_sweep, tm
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
 
 
+def test_a_signal_to_a_sweep_stops_its_runs_and_starts_no_other(tmp_path, capsys):
+    # Three runs on two workers: the pool has already queued the third when SIGTERM arrives; it
+    # must not start, and the two running runs stop at their checkpoints.
+    import os
+    import signal
+    import threading
+    import time
+    from ldsc_jax.runs.lock import LOCK_NAME, RunLock
+    sweep = tiny_sweep(methods=("ldsc", "dsc", "ddpg"), episodes=40)
+    out = tmp_path / "out"
+    sent = []
+
+    def stop_when_both_train():
+        deadline = time.time() + 300
+        while time.time() < deadline and not sent:
+            if all(RunLock(out / "tiny_room" / m).holder() for m in ("ldsc", "dsc")) and \
+                    (out / "tiny_room" / "dsc" / "episodes.jsonl").exists():
+                os.kill(os.getpid(), signal.SIGTERM)
+                sent.append(True)
+            time.sleep(0.05)
+    stopper = threading.Thread(target=stop_when_both_train)
+    stopper.start()
+    try:
+        code = sweep_mod.main(sweep_args(sweep, out))
+    finally:
+        stopper.join()
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert sent and code == 143, err
+    assert "interrupted (SIGTERM)" in err and err.endswith(f"--out {out} --resume")
+    assert not (out / "tiny_room" / "ddpg").exists()                      # never started
+    for method in ("ldsc", "dsc"):
+        assert not (out / "tiny_room" / method / "summary.json").exists()
+        assert not (out / "tiny_room" / method / LOCK_NAME).exists()
+
+
 def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_path, capsys):
     import os
     import signal

@@ -186,9 +186,36 @@ def _pin_to_core(counter, cores: tuple[int, ...]) -> None:
         os.sched_setaffinity(0, {cores[index % len(cores)]})
 
 
+def stop_workers(workers: list, grace_s: float = 900.0) -> None:
+    """SIGTERM to each worker until it has ended: a worker's run saves what it is saving and
+    stops at its signal, after which the next SIGTERM ends the idle worker (one still alive
+    after `grace_s` is killed)."""
+    deadline = time.monotonic() + grace_s
+    alive = [w for w in workers if w.is_alive()]
+    while alive and time.monotonic() < deadline:
+        for w in alive:
+            w.terminate()
+        for w in alive:
+            w.join(timeout=2.0 / len(alive))
+        alive = [w for w in alive if w.is_alive()]
+    for w in alive:
+        w.kill()
+
+
+_stopping: list[Interrupted] = []     # a worker process's own: the signal that stopped its run
+
+
 def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, devices: int | None) -> dict[str, Any]:
-    """One run in a worker process (module level, so that a spawned process can import it)."""
-    return run(config, spec, run_dir, resume=resume, progress=False, desc=desc, devices=devices)
+    """One run in a worker process (module level, so that a spawned process can import it). A
+    worker whose run a signal stopped starts no other: the pool may already have handed it the
+    next one."""
+    if _stopping:
+        raise _stopping[0]
+    try:
+        return run(config, spec, run_dir, resume=resume, progress=False, desc=desc, devices=devices)
+    except Interrupted as err:
+        _stopping.append(err)
+        raise
 
 
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
@@ -337,8 +364,8 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
                     summaries[futures[future]] = future.result()
                     write_results(out, sweep, time.monotonic() - start)
             except (Interrupted, KeyboardInterrupt):
-                for child in multiprocessing.active_children():   # each run saves what it is saving, then stops
-                    child.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)    # no run that has not started starts
+                stop_workers(workers)
                 raise
             except concurrent.futures.process.BrokenProcessPool:
                 broken = True                      # the pool has sent SIGTERM to the other workers
