@@ -120,6 +120,14 @@ class _FailedSave(logging.Filter):
         return record.levelno < logging.ERROR
 
 
+class _AbandonedTasks(logging.Filter):
+    """After a failed save: asyncio reports each of orbax's write tasks that failed with it (the
+    error the caller reports) when the task is collected, a traceback each."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Task exception was never retrieved")
+
+
 def _quiet_abandoned_writes(previous):
     """An unraisable-exception hook for a save, which `previous` handles but for one kind: a
     write of orbax's threads in a save that failed (its error the caller reports) ends in an
@@ -156,6 +164,7 @@ class Checkpoints:
             self.manager.wait_until_finished()
         except BaseException:        # the abandoned writes end later too, some never awaited (a warning at exit)
             warnings.filterwarnings("ignore", message="coroutine .* was never awaited", category=RuntimeWarning)
+            logging.getLogger("asyncio").addFilter(_AbandonedTasks())
             raise
         else:
             sys.unraisablehook = hook

@@ -168,8 +168,8 @@ def main(out: Path) -> None:
     # A structural update on 4 and on 1 device, from the same state, with every seed's goal
     # option gestated.
     t = time.perf_counter()
-    g4 = t4._structural(t4.shard(gestated(saved2_host)), t4.problems)
-    g1 = t1._structural(t1.shard(gestated(saved2_host)), t1.problems)
+    g4 = t4.programs.structural(t4.shard(gestated(saved2_host)), t4.problems)
+    g1 = t1.programs.structural(t1.shard(gestated(saved2_host)), t1.problems)
     report["structural_4_placement"] = placement(g4)
     report["structural_trained"] = [np.asarray(g.options.trained[:, 0, 1]).tolist() for g in (g4, g1)]
     report["structural_1_vs_4"] = compare(g1, g4)
