@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Table I on a 2-core CPU in the background (`experiments.sweep --preset paper-cpu`): starts the
+# sweep in OUT or resumes it, at low priority, from a git worktree of the checkout's current
+# commit, so that editing the checkout does not change the code a run of many hours imports;
+# the log goes to OUT.log. `export` copies the finished cells' small files into
+# docs/results/table1_cpu/ (then commit them).
+#   bash scripts/table1_cpu.sh [OUT]            # start or resume (default OUT: ../runs/table1_cpu)
+#   bash scripts/table1_cpu.sh export [OUT]
+set -euo pipefail
+top=$(git rev-parse --show-toplevel)
+if [ "${1:-}" = export ]; then
+  out=$(realpath -m "${2:-$top/../runs/table1_cpu}")
+  cd "$top" && exec python -m experiments.table "$out" --export docs/results/table1_cpu
+fi
+out=$(realpath -m "${1:-$top/../runs/table1_cpu}")
+code="$top/../table1_code"
+if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
+else git -C "$top" worktree add -q --detach "$code" HEAD; fi
+mkdir -p "$(dirname "$out")"
+if [ -f "$out/sweep.json" ]; then args=(--out "$out" --resume); else args=(--preset paper-cpu --out "$out"); fi
+cd "$code"
+nohup nice -n 10 python -m experiments.sweep "${args[@]}" --no-progress >> "$out.log" 2>&1 &
+echo "Table I sweep started (pid $!) from $(git rev-parse --short HEAD) in $code: $out, log $out.log"
