@@ -45,6 +45,12 @@ def iqm(scores, axis: int | None = None) -> np.ndarray | float:
     return x[..., cut:n - cut].mean(axis=-1)
 
 
+def _percentile_interval(values: np.ndarray, confidence: float, axis: int | None = None):
+    """The central `confidence` interval of bootstrap `values` (percentiles, along `axis`)."""
+    alpha = 100 * (1 - confidence) / 2
+    return np.percentile(values, [alpha, 100 - alpha], axis=axis)
+
+
 def _mean_of_tasks(x: np.ndarray, axis: int = -2) -> np.ndarray:
     """The mean over runs of each task, averaged over tasks (rliable's aggregate mean)."""
     return x.mean(axis=axis).mean(axis=-1)
@@ -68,9 +74,7 @@ def bootstrap_interval(scores, statistic: str = "mean", confidence: float = 0.95
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, runs, size=(reps, runs, tasks))
     resampled = np.take_along_axis(np.broadcast_to(x, (reps, runs, tasks)), picks, axis=1)
-    values = reduce(resampled)
-    alpha = 100 * (1 - confidence) / 2
-    low, high = np.percentile(values, [alpha, 100 - alpha])
+    low, high = _percentile_interval(reduce(resampled), confidence)
     return float(low), float(high)
 
 
@@ -102,9 +106,7 @@ def improvement_interval(x, y, confidence: float = 0.95, reps: int = BOOTSTRAP_R
     rng = np.random.default_rng(seed)
     resample = lambda s: np.take_along_axis(np.broadcast_to(s, (reps, *s.shape)),
                                             rng.integers(0, len(s), size=(reps, *s.shape)), axis=1)
-    values = _poi(resample(x), resample(y))
-    alpha = 100 * (1 - confidence) / 2
-    low, high = np.percentile(values, [alpha, 100 - alpha])
+    low, high = _percentile_interval(_poi(resample(x), resample(y)), confidence)
     return float(low), float(high)
 
 
@@ -128,7 +130,5 @@ def bootstrap_band(curves, confidence: float = 0.95, reps: int = 2_000,
     if runs < 2:
         return mean, mean.copy(), mean.copy()
     picks = np.random.default_rng(seed).integers(0, runs, size=(reps, runs))
-    means = x[picks].mean(axis=1)                       # [reps, points]
-    alpha = 100 * (1 - confidence) / 2
-    low, high = np.percentile(means, [alpha, 100 - alpha], axis=0)
+    low, high = _percentile_interval(x[picks].mean(axis=1), confidence, axis=0)   # over [reps, points]
     return mean, low, high

@@ -291,22 +291,22 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
             _add_wall_time(out, time.monotonic() - start)
 
 
-def _add_wall_time(out: Path, seconds: float) -> None:
-    path = out / SWEEP_TIME
+def _wall_times(out: Path) -> list[float]:
+    """The seconds of each recorded invocation of the sweep in `out` (none if unreadable)."""
     try:
-        times = json.loads(path.read_text())["invocations_s"] if path.exists() else []
-    except (ValueError, KeyError, TypeError):
-        times = []
-    write_atomic(path, json.dumps({"invocations_s": [*times, round(seconds, 1)]}))
+        return list(json.loads((out / SWEEP_TIME).read_text())["invocations_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+
+
+def _add_wall_time(out: Path, seconds: float) -> None:
+    write_atomic(out / SWEEP_TIME, json.dumps({"invocations_s": [*_wall_times(out), round(seconds, 1)]}))
 
 
 def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
     """(wall-clock seconds, invocations) the sweep in `out` has taken so far, `running_s` of
     the invocation still running included."""
-    try:
-        times = json.loads((out / SWEEP_TIME).read_text())["invocations_s"]
-    except (OSError, ValueError, KeyError, TypeError):
-        times = []
+    times = _wall_times(out)
     return float(sum(times)) + running_s, len(times) + (running_s > 0)
 
 
