@@ -135,9 +135,11 @@ def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
     assert cpu.maps == paper.maps and set(cpu.methods) == set(paper.methods) == {"ldsc", "dsc", "ddpg", "option_critic"}
     assert (cpu.seeds, cpu.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
     assert (cpu.eval_episodes, cpu.base_seed, cpu.grid) == (10, 2026, False)
-    assert cpu.overrides == ("ddpg.hidden=[64,64]",)
+    assert cpu.overrides == ("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]", "option_critic.critic_hidden=[64,64]")
     config = sweep_lib.run_config(cpu, "point_maze", "ldsc")
     assert tuple(config.agent.ddpg.hidden) == (64, 64) and config.agent.replay_capacity == ExperimentConfig().agent.replay_capacity
+    oc = sweep_lib.run_config(cpu, "point_maze", "option_critic").option_critic
+    assert tuple(oc.hidden) == tuple(oc.critic_hidden) == (64, 64)
     sweep_lib.validate(cpu)
 
 

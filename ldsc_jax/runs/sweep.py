@@ -95,7 +95,8 @@ PRESETS = {
                              methods=("ldsc", "dsc", "ddpg", "option_critic"), seeds=8, episodes=500,
                              episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=50,
                              eval_episodes=10, checkpoint_every=5, base_seed=2026,
-                             overrides=("ddpg.hidden=[64,64]",), grid=False),
+                             overrides=("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]",
+                                        "option_critic.critic_hidden=[64,64]"), grid=False),
 }
 
 
