@@ -121,11 +121,12 @@ class _FailedSave(logging.Filter):
 
 
 class _AbandonedTasks(logging.Filter):
-    """After a failed save: asyncio reports each of orbax's write tasks that failed with it (the
-    error the caller reports) when the task is collected, a traceback each."""
+    """After a failed save: asyncio reports each of orbax's write tasks and futures (Task,
+    Future, _GatheringFuture) that failed with it (the error the caller reports) when it is
+    collected, a traceback each."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("Task exception was never retrieved")
+        return " exception was never retrieved" not in record.getMessage().split("\n", 1)[0]
 
 
 def _quiet_abandoned_writes(previous):
