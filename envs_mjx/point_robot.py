@@ -76,6 +76,8 @@ class PhysicsConfig:
               "solver_iterations": "int >= 1", "ls_iterations": "int >= 1", "solver": SOLVERS,
               "integrator": INTEGRATORS, "jacobian": JACOBIANS, "solver_loop": SOLVER_LOOPS, "unroll": "bool",
               "unroll_line_search": "bool"}
+    # How a sweep varies each setting (ldsc_jax.runs.vary): the physics is part of the program.
+    VARIES = dict.fromkeys(RANGES, "program")
 
     def __post_init__(self):
         if self.solver not in SOLVERS:

@@ -7,6 +7,7 @@ the runs go side by side in --jobs worker processes (default: one per core, at m
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
     python -m experiments.sweep --preset paper --devices 4          # 2 of the 8 seeds on each of 4 GPUs
     python -m experiments.sweep --jobs 1                            # one run after another
+    python -m experiments.sweep --vary ddpg.actor_lr=1e-4,3e-4 --vary gestation=3,5   # every combination
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
@@ -27,8 +28,10 @@ from typing import Sequence
 from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
-from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, sweep_from_dict, sweep_run,
-                                 validate)
+from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.runs import vary as vary_lib
+from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, resolve_grid, sweep_from_dict,
+                                 sweep_run, validate)
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -60,6 +63,11 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
+    p.add_argument("--vary", action="append", default=None, metavar="KEY=V1,V2,...",
+                   help="train every combination of these values (repeatable; keys and values as --set takes them): "
+                        "one run folder each, OUT/MAP/METHOD@KEY=VALUE,...; settings declared data (learning rates, "
+                        "schedules, counts compared at run time) train as elements of one program, the others split "
+                        "the sweep into one program per value; results.md gains a table per setting")
     p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=None,
                    help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
                         "methods side by side) or Weights & Biases; repeatable; kept on --resume")
@@ -90,6 +98,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
         sweep = load_sweep_config(out)
         check_resumed(sweep, given, args.set or ())
+        if args.vary and vary_lib.parse(args.vary, base=apply_overrides(ExperimentConfig(), sweep.overrides)) != sweep.vary:
+            raise BadInput(f"a resumed sweep keeps the --vary it started with ({vary_text(sweep)}); start a new "
+                           "sweep in another --out for other settings")
         return sweep, out, True, not args.no_progress, devices, args.jobs
     if not is_fresh(out):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
@@ -108,7 +119,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
         given["overrides"] = (*sweep.overrides, *args.set)
     if args.loggers is not None:
         given["loggers"] = tuple(dict.fromkeys(args.loggers))
-    return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices, args.jobs
+    sweep = dataclasses.replace(sweep, **given)
+    if args.vary:
+        base = apply_overrides(ExperimentConfig(), sweep.overrides)
+        sweep = dataclasses.replace(sweep, vary=vary_lib.parse(args.vary, args.set or (), base))
+    return sweep, out, False, not args.no_progress, devices, args.jobs
+
+
+def vary_text(sweep: SweepConfig) -> str:
+    return " ".join(f"--vary {k}={','.join(v)}" for k, v in sweep.vary) or "none"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -121,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as err:   # LayoutError, TreeError, config errors
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if sweep.vary:
+        print(vary_lib.describe(sweep.vary, resolve_grid(sweep, jobs).grid), file=sys.stderr)
     code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs,
                                             on_start=announce_backend),
                           f"python -m experiments.sweep --out {out} --resume")

@@ -52,6 +52,10 @@ class ClassifierConfig:
     # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
     RANGES = {"nu": "(0, 1]", "C": "> 0", "one_class_iters": "int >= 1", "two_class_iters": "int >= 1", "tol": "> 0",
               "fallback_gamma": "> 0"}
+    # How a sweep varies each setting (see DDPGConfig.VARIES): the fits are jitted with the config
+    # as a static argument, so every setting is part of the program.
+    VARIES = {"nu": "program", "C": "program", "one_class_iters": "program", "two_class_iters": "program",
+              "tol": "program", "fallback_gamma": "program"}
 
 
 @struct.dataclass

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
-from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
+from ldsc_jax.agents.config import ExperimentConfig, agent_values, config_to_dict, data_differences, setting_kinds
 from ldsc_jax.agents.ldsc import LDSC
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
@@ -218,18 +218,27 @@ class GridTrainer(Trainer):
     Maps, methods and trees are data (`LDSC.bind`): every cell is padded to `padding` (by
     default the smallest that covers them), so the grid has one shape whatever its cells. An
     element's random streams come from its own seed number alone, so its results do not depend
-    on what else the batch holds, given the same padding. The cells must share one agent config
-    (`ExperimentConfig.agent`, including `schedule_steps`) and one physics (`ExperimentConfig.physics`)."""
+    on what else the batch holds, given the same padding. The cells must share one physics
+    (`ExperimentConfig.physics`) and one agent config (`ExperimentConfig.agent`, including
+    `schedule_steps`) but for settings declared data (`LDSCConfig.VARIES`): those that differ
+    between the cells, and any named in `data_keys`, are each element's data (`Problem.settings`)."""
 
     def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
-                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0):
+                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0,
+                 data_keys: tuple[str, ...] = ()):
         configs = list(configs)
         if not configs:
             raise ValueError("a grid needs at least one cell")
+        differ, program = data_differences([c.agent for c in configs])
+        kinds = setting_kinds()
+        if any(kinds.get(k) != "data" for k in data_keys):
+            raise ValueError(f"data_keys {data_keys}: only settings declared data can be an element's data")
+        agent_keys = agent_values(configs[0].agent)
+        self.data_keys = tuple(sorted({*differ, *(k for k in data_keys if k in agent_keys)}))
         for c in configs:
             if not get_method(c.method).skill_chaining:
                 raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
-            if c.agent != configs[0].agent or c.physics != configs[0].physics:
+            if program or c.physics != configs[0].physics:
                 raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
                                  "agent or physics settings; a grid shares one (run them as separate grids)")
         specs = [envs_mjx.load_spec(c.map) for c in configs]
@@ -241,6 +250,8 @@ class GridTrainer(Trainer):
                                   plans=max(s[1] for s in shapes))
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
         agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
+        for agent in agents:
+            agent.problem = agent.problem.replace(settings=agent.setting_values(self.data_keys))
         self.cells, self.padding, self.cell_agents = configs, padding, agents
         self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)
         # [cells, n_seeds] the elements of each cell, in its own seed order
@@ -248,7 +259,8 @@ class GridTrainer(Trainer):
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
                     seeds, chunk_steps, devices,
-                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding)
+                    + (self.data_keys,))
 
 
 def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,

@@ -80,6 +80,17 @@ class LDSCConfig:
               "global_noise_every_step": "bool", "global_actor_waits": "bool", "global_actor_wait_hits": "int >= 0",
               "task_schedule": TASK_SCHEDULES, "curriculum_threshold": "(0, 1]", "follow_plan": "null or bool",
               "ddpg": "section", "option_dqn": "section", "subgoal_dqn": "section", "classifier": "section"}
+    # How a sweep varies each setting (ldsc_jax.runs.vary; see DDPGConfig.VARIES). schedule_steps is data:
+    # the agent reads only the schedules it stretches, which each element's config computes.
+    VARIES = {"max_options": "program", "option_timeout": "program", "global_option_steps": "program",
+              "gestation": "program", "positive_window": "program", "initiation_period": "data",
+              "example_capacity": "program", "start_memory": "program", "chain_coverage": "data",
+              "replay_capacity": "program", "smdp_capacity": "program", "gamma": "data", "schedule_steps": "data",
+              "intra_option": "program", "option_init_q": "program", "option_updates": "program",
+              "option_memory": "program", "option_init_updates": "program", "global_noise_every_step": "program",
+              "global_actor_waits": "program", "global_actor_wait_hits": "program", "task_schedule": "program",
+              "curriculum_threshold": "data", "follow_plan": "program", "ddpg": "section", "option_dqn": "section",
+              "subgoal_dqn": "section", "classifier": "section"}
 
     def __post_init__(self):
         for name in ("max_options", "option_timeout", "global_option_steps", "gestation", "positive_window",
@@ -148,6 +159,10 @@ class ExperimentConfig:
     # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
     RANGES = {"method": tuple(METHODS), "map": "text", "tree": "null or text", "time_limit": "null or int >= 1",
               "physics": "section", "agent": "section", "option_critic": "section"}
+    # How a sweep varies each setting (see LDSCConfig.VARIES); "run": chosen by the sweep's own
+    # options (--methods, --maps, --tree), not by --vary. The grid already holds each map's time limit.
+    VARIES = {"method": "run", "map": "run", "tree": "run", "time_limit": "data", "physics": "section",
+              "agent": "section", "option_critic": "section"}
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -169,6 +184,43 @@ class ExperimentConfig:
 
 # The experiment's own fields, beside its `agent` (run format 2 kept them in one flat dict with the agent's).
 EXPERIMENT_FIELDS = tuple(f.name for f in dataclasses.fields(ExperimentConfig) if f.name != "agent")
+
+
+# ---------------------------------------------------------------- how settings vary
+
+def setting_kinds(cls=None, prefix: str = "") -> dict[str, str]:
+    """{key: kind} of every setting, keyed as --set takes it ("gestation", "ddpg.actor_lr",
+    "physics.timestep", "time_limit"), its kind declared in its class's `VARIES`: "data" (a
+    number the computation reads: its values are per-element data of one program), "program"
+    (each value is a program of its own) or "run" (chosen by the sweep's own options)."""
+    cls, kinds = cls or ExperimentConfig, {}
+    for field in dataclasses.fields(cls):
+        if cls.VARIES[field.name] == "section":
+            section = type(field.default)          # every section's default is an instance of its class
+            kinds.update(setting_kinds(section, prefix if field.name == "agent" else f"{prefix}{field.name}."))
+        else:
+            kinds[prefix + field.name] = cls.VARIES[field.name]
+    return kinds
+
+
+def agent_values(agent: LDSCConfig) -> dict[str, Any]:
+    """{key: value} of every setting of an agent config, keyed as --set takes it."""
+    out = {}
+    for field in dataclasses.fields(agent):
+        value = getattr(agent, field.name)
+        if dataclasses.is_dataclass(value):
+            out.update({f"{field.name}.{f.name}": getattr(value, f.name) for f in dataclasses.fields(value)})
+        else:
+            out[field.name] = value
+    return out
+
+
+def data_differences(agents: Sequence[LDSCConfig]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(data keys, program keys): the settings whose values differ between `agents`, by their kind."""
+    kinds = setting_kinds()
+    values = [agent_values(a) for a in agents]
+    differ = [k for k in values[0] if any(v[k] != values[0][k] for v in values[1:])]
+    return (tuple(k for k in differ if kinds[k] == "data"), tuple(k for k in differ if kinds[k] != "data"))
 
 
 # ---------------------------------------------------------------- JSON form and overrides

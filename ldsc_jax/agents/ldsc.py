@@ -196,10 +196,38 @@ class LDSC:
 
     def bind(self, problem: Problem) -> "LDSC":
         """This agent solving `problem` (arrays, possibly traced under vmap) instead of its own:
-        the agent of another element of the same padded grid."""
+        the agent of another element of the same padded grid, with that element's `settings`."""
         agent = copy.copy(self)
         agent.problem, agent.env = problem, self.env.bind(problem.env)
+        for path, value in problem.settings.items():
+            name, *rest = path.split(".")
+            setattr(agent, name, _with_value(getattr(agent, name), rest, value))
         return agent
+
+    @staticmethod
+    def data_leaves(key: str) -> tuple[str, ...]:
+        """The attributes the agent reads of the setting `key` (as --set names it, e.g.
+        "ddpg.actor_lr") while it computes: of its config, and of the learner configs with their
+        schedules stretched (`LDSCConfig.scaled_learners`), which `schedule_steps` acts through."""
+        if key == "schedule_steps":
+            return ("ddpg_config.eps_decay", "ddpg_config.eps_decay_option", "option_dqn_config.eps_linear_steps",
+                    "subgoal_dqn_config.eps_linear_steps")
+        section, _, name = key.rpartition(".")
+        if section in ("ddpg", "option_dqn", "subgoal_dqn"):
+            return (f"config.{key}", f"{section}_config.{name}")
+        return (f"config.{key}",)
+
+    def setting_values(self, keys) -> dict[str, jax.Array]:
+        """{attribute path: value} of the settings `keys` (`data_leaves`) as this agent has them:
+        the `Problem.settings` that make them data."""
+        values = {}
+        for key in keys:
+            for path in self.data_leaves(key):
+                value = self
+                for name in path.split("."):
+                    value = getattr(value, name)
+                values[path] = jnp.asarray(value, jnp.int32 if isinstance(value, int) else jnp.float32)
+        return values
 
     # ----------------------------------------------------------------- init
     def init(self, key: jax.Array) -> LDSCState:
@@ -681,3 +709,13 @@ class LDSC:
         # Exactly `steps` iterations (under vmap: as many as the seed that needs most).
         learner = jax.lax.fori_loop(0, steps, body, jax.tree.map(lambda x: x[g, o], learners))
         return jax.tree.map(lambda x, y: x.at[g, o].set(y), learners, learner)
+
+
+def _with_value(obj, path: list[str], value):
+    """A copy of the frozen config `obj` with the field at `path` set to `value` (a traced array),
+    without `__post_init__`: the concrete values were checked when the element's config was made."""
+    if not path:
+        return value
+    new = copy.copy(obj)
+    object.__setattr__(new, path[0], _with_value(getattr(obj, path[0]), path[1:], value))
+    return new

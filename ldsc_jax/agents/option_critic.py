@@ -74,6 +74,9 @@ class OptionCriticConfig:
               "batch_size": "int >= 1", "gamma": "(0, 1]", "tau": "(0, 1]", "termination_reg": ">= 0",
               "entropy": ">= 0", "replay_capacity": "int >= 1", "eps_start": "[0, 1]", "eps_end": "[0, 1]",
               "eps_decay_steps": "int >= 1", "log_std_min": "finite", "log_std_max": "finite"}
+    # How a sweep varies each setting (see DDPGConfig.VARIES): Option-Critic trains outside the grid
+    # program, so each value of any of its settings is a run of its own.
+    VARIES = dict.fromkeys(RANGES, "program")
 
     def __post_init__(self):
         for name in ("n_options", "batch_size", "replay_capacity", "eps_decay_steps"):

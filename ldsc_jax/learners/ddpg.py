@@ -52,6 +52,14 @@ class DDPGConfig:
               "ou_theta": ">= 0", "ou_sigma": ">= 0", "ou_dt": "> 0", "ou_reset": "bool", "eps_start": ">= 0",
               "eps_decay": ">= 0", "eps_decay_option": ">= 0", "eps_min": ">= 0", "action_l2": ">= 0",
               "preact_l2": ">= 0"}
+    # How a sweep varies each setting (ldsc_jax.runs.vary): "data" enters the computation only as a
+    # number, so its values are per-element data of one compiled program; "program" changes shapes
+    # or code, so each value is a program of its own.
+    VARIES = {"hidden": "program", "actor_norm": "program", "actor_lr": "data", "actor_adam_eps": "data",
+              "critic_lr": "data", "critic_weight_decay": "data", "tau": "data", "batch_size": "program",
+              "ou_theta": "data", "ou_sigma": "data", "ou_dt": "data", "ou_reset": "program", "eps_start": "data",
+              "eps_decay": "data", "eps_decay_option": "data", "eps_min": "data", "action_l2": "data",
+              "preact_l2": "data"}
 
     def __post_init__(self):
         if self.actor_norm not in ACTOR_NORMS:

@@ -41,6 +41,9 @@ class DQNConfig:
     # Each setting's valid values (checked by ldsc_jax.runs.validation.check_ranges; the rules are read there).
     RANGES = {"hidden": "widths", "lr": "> 0", "tau": "(0, 1]", "batch_size": "int >= 1", "huber_delta": "> 0",
               "eps_start": "[0, 1]", "eps_end": "[0, 1]", "eps_linear_steps": "int >= 1", "eps_mult": "(0, 1]"}
+    # How a sweep varies each setting (see DDPGConfig.VARIES).
+    VARIES = {"hidden": "program", "lr": "data", "tau": "data", "batch_size": "program", "huber_delta": "data",
+              "eps_start": "data", "eps_end": "data", "eps_linear_steps": "data", "eps_mult": "data"}
 
 
 @struct.dataclass

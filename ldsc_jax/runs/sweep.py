@@ -35,6 +35,7 @@ from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import read_rows, write_atomic
+from ldsc_jax.runs import vary as vary_lib
 from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
@@ -80,6 +81,8 @@ class SweepConfig:
     grid: bool | None = None             # the ldsc/dsc/ddpg runs of equal settings as one compiled program
                                          # (runs.grid; OUT/grid) instead of one program (and process) per run;
                                          # None: decided at the start (see `resolve_grid`), then kept
+    vary: tuple[tuple[str, tuple[str, ...]], ...] = ()   # settings swept over (runs.vary): every combination
+                                         # of their values is a run of each (map, method)
 
 
 PRESETS = {
@@ -100,10 +103,11 @@ PRESETS = {
 }
 
 
-def run_config(sweep: SweepConfig, map_name: str, method: str):
-    """The agent config of one (map, method) run."""
+def run_config(sweep: SweepConfig, map_name: str, method: str, label: str | None = None):
+    """The agent config of one (map, method) run; `label`: the run's (with settings of `sweep.vary`)."""
     tree = sweep.tree if get_method(method).uses_tree else None
-    return apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), sweep.overrides)
+    overrides = (*sweep.overrides, *vary_lib.overrides_of(sweep.vary, method, label or method))
+    return apply_overrides(ExperimentConfig(method=method, map=map_name, tree=tree), overrides)
 
 
 def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:
@@ -123,7 +127,7 @@ def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
             cells.append((map_name, method, method, None))
             if sweep.init_from and get_method(method).transferable:
                 cells.append((map_name, method, f"{method}+transfer", sweep.init_from))
-    return cells
+    return vary_lib.expand(sweep.vary, cells)
 
 
 def validate(sweep: SweepConfig) -> None:
@@ -143,8 +147,12 @@ def validate(sweep: SweepConfig) -> None:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
     if sweep.init_from:
         check_checkpoint(Path(sweep.init_from), "--init-from")
-    for map_name, method, _, init_from in grid(sweep):
-        config = run_config(sweep, map_name, method)
+    for key, _ in sweep.vary:
+        if not any(vary_lib.applies(key, m) for m in sweep.methods):
+            raise BadInput(f"--vary {key}: no method of the sweep reads it; add option_critic to --methods or "
+                           "drop the --vary")
+    for map_name, method, label, init_from in grid(sweep):
+        config = run_config(sweep, map_name, method, label)
         validate_config(config)
         if init_from:
             check_init_from(make_train(config, sweep.seeds), Path(init_from))
@@ -239,6 +247,8 @@ def resolve_grid(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
     `jobs` > 1), which on a 2-core CPU is faster (the quick preset: 241 s against 282 s)."""
     if sweep.grid is not None:
         return sweep
+    if vary_lib.kinds_of(sweep.vary)[0]:        # settings varied as data: their point is one program
+        return dataclasses.replace(sweep, grid=True)
     return dataclasses.replace(sweep, grid=(jobs or default_jobs(len(grid(sweep)))) == 1)
 
 
@@ -249,13 +259,14 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
     if not sweep.grid:       # False, or None (undecided: see resolve_grid)
         return []
     groups: dict[str, list[int]] = {}
-    for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
+    for i, (map_name, method, label, init_from) in enumerate(grid(sweep)):
         if init_from or not get_method(method).skill_chaining:
             continue
         spec = run_spec(sweep, map_name)
-        config = with_schedule_budget(run_config(sweep, map_name, method), spec)
+        config = with_schedule_budget(run_config(sweep, map_name, method, label), spec)
         tasks = len(load_map_tree(envs_mjx.load_spec(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
-        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), dataclasses.asdict(config.physics),
+        agent = vary_lib.group_agent(sweep.vary, dataclasses.asdict(config.agent))
+        key = json.dumps([dataclasses.asdict(spec), agent, dataclasses.asdict(config.physics),
                           tasks], sort_keys=True, default=str)
         groups.setdefault(key, []).append(i)
     return list(groups.values())
@@ -326,7 +337,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
             continue
         grid_dir = out / ("grid" if k == 0 else f"grid{k}")
         started = started_grid_configs(grid_dir)
-        members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, cells[i][0], cells[i][1]), d,
+        members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, *cells[i][:3]), d,
                         f"{Path(cells[i][0]).stem}/{cells[i][2]}") for i, d in zip(group, dirs)]
         done = run_grid(members, run_spec(sweep, cells[group[0]][0]), grid_dir,
                         resume=resume and (grid_dir / "config.json").exists(), progress=progress, devices=devices)
@@ -341,7 +352,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
             continue
         started = (run_dir / "config.json").exists()
         # A started run resumes with the settings it was started with, whatever defaults changed since.
-        config = load_run_config(run_dir)[0] if started else run_config(sweep, map_name, method)
+        config = load_run_config(run_dir)[0] if started else run_config(sweep, map_name, method, label)
         pending.append((i, (config, run_spec(sweep, map_name, init_from), run_dir, started,
                             f"{Path(map_name).stem}/{label}", devices)))
     jobs = min(jobs or default_jobs(len(pending)), max(len(pending), 1))
@@ -531,6 +542,7 @@ def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None
               "there (some of its values exceed the 1,000-step limit), so it is not comparable with ours."]
     lines += improvement_table(runs)
     lines += task_table(runs)
+    lines += vary_lib.setting_tables(runs, sweep.vary, out)
     missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in grid(sweep)
                if not (out / Path(m).stem / label / "summary.json").exists()]
     if missing:
@@ -654,4 +666,5 @@ def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
     data["loggers"] = tuple(data.get("loggers", ()))
     data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
     data.setdefault("grid", False)    # sweeps written before the grid program ran one program per run
+    data["vary"] = vary_lib.from_saved(data.get("vary"))
     return SweepConfig(**data)
