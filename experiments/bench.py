@@ -7,6 +7,7 @@
     python -m experiments.bench train --map far_key --seeds 5 --variant ... --rounds 6   # interleaved medians
     python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
     python -m experiments.bench grid ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
+    python -m experiments.bench vary --map far_key --method ldsc --seeds 8 --vary ddpg.actor_lr=1e-4,2e-4,3e-4,1e-3
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
@@ -18,6 +19,11 @@ print the roofline of the measured step and the ops that move the most bytes.
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
 `--variant` times the grid again with other settings, `--profile` summarises a device trace of
 the grid's chunk (events per stream and the kernels that take the most GPU time per step).
+
+`vary`: a sweep over the values of one setting declared data (`--vary`, as the sweep takes it)
+as one compiled program (`GridTrainer`, the values as per-element data) against the runs of
+each value one after another (each its own program), side by side: compile time and ms per env
+step. The first run alone is also the step time of one value's seeds.
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -440,6 +446,39 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
     return rows
 
 
+def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, values: Sequence[str],
+               overrides: Sequence[str] = (), tree: str | None = None) -> list[dict]:
+    """The values of setting `key` as one program (`GridTrainer`, the values as data) against one
+    run per value (`make_train`, each its own program), one after another, `seeds` seeds each."""
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+    from ldsc_jax.train import GridTrainer, make_train
+
+    base = ExperimentConfig(method=method, map=map_name, tree=tree)
+    configs = [apply_overrides(base, [*overrides, f"{key}={v}"]) for v in values]
+    rows = []
+
+    def report(row):
+        row.update(steps=steps, device=_device_name(), seed_steps_per_s=row["elements"] / row["ms_per_step"] * 1e3)
+        print(f"{row['program']:>34}: {row['elements']:>4} elements | {row['ms_per_step']:8.2f} ms/step | "
+              f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s", flush=True)
+        rows.append(row)
+
+    grid = GridTrainer(configs, seeds, chunk_steps=steps)
+    report(dict(program=f"one program ({len(values)} values)", values=list(values), elements=grid.n_seeds,
+                data_keys=list(grid.data_keys), **_chunk_timing(grid)))
+    del grid
+    for v, c in zip(values, configs):
+        report(dict(program=f"{key}={v} alone", values=[v], elements=seeds, **_chunk_timing(make_train(c, seeds, steps))))
+    alone = rows[1:]
+    total = dict(program="runs one after another", values=list(values), elements=len(values) * seeds,
+                 compile_s=sum(r["compile_s"] for r in alone), ms_per_step=sum(r["ms_per_step"] for r in alone))
+    report(total)
+    print(f"one program / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
+          f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x; one program / one value's run: step time "
+          f"{rows[0]['ms_per_step'] / alone[0]['ms_per_step']:.2f}x", flush=True)
+    return rows
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -488,7 +527,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled grid program as gzipped "
                         "HLO text (DIR/grid_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p_vary = sub.add_parser("vary", help="a sweep over one data setting's values as one program against one run per "
+                                         "value, one after another")
+    p_vary.add_argument("--map", default="far_key", help="map name or layout file (default far_key)")
+    p_vary.add_argument("--method", default="ldsc", help="ldsc, dsc or ddpg (default ldsc)")
+    p_vary.add_argument("--tree", default=None, help="subgoal-tree JSON for LDSC (default: the map's shipped tree)")
+    p_vary.add_argument("--seeds", type=int, default=8, help="seeds per value (default 8)")
+    p_vary.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
+    p_vary.add_argument("--vary", default="ddpg.actor_lr=1e-4,2e-4,3e-4,1e-3", metavar="KEY=V1,V2,...",
+                        help="the setting and its values, as the sweep's --vary takes them; a data setting "
+                             "(default ddpg.actor_lr=1e-4,2e-4,3e-4,1e-3)")
+    p_vary.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_vary.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
+    if args.what == "vary":
+        return _main_vary(args)
     if args.what == "train":
         return _main_train(args)
     if args.what == "grid":
@@ -567,6 +620,35 @@ def _main_train(args) -> int:
                           if args.rounds else "")
                 print(f"  seeds {seeds:>4} {r['variant']:>14}: {r[key]:7.2f} ms/step{spread} "
                       f"({r['time_vs_base']:.2f}x base) {';'.join(r['overrides'])}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+def _main_vary(args) -> int:
+    from experiments.cli import announce_backend
+    from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+    from ldsc_jax.agents.methods import get_method
+    from ldsc_jax.runs import BadInput, validate_config
+    from ldsc_jax.runs import vary as vary_lib
+    try:
+        if args.seeds < 1 or args.steps < 1:
+            raise ValueError("--seeds and --steps take positive integers")
+        if not get_method(args.method).skill_chaining:
+            raise ValueError(f"--method: {args.method} has its own agent and program; the benchmark takes ldsc, dsc, ddpg")
+        base = ExperimentConfig(method=args.method, map=args.map, tree=args.tree)
+        validate_config(apply_overrides(base, args.set))
+        [(key, values)] = vary_lib.parse([args.vary], args.set, apply_overrides(base, args.set))
+        if vary_lib.kinds_of(((key, values),))[1]:
+            raise BadInput(f"--vary {key}: declared program (each value compiles its own); the benchmark times a "
+                           "setting declared data")
+    except (BadInput, ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    announce_backend()
+    print(f"host {_host()}")
+    rows = bench_vary(args.map, args.method, args.seeds, args.steps, key, values, args.set, args.tree)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

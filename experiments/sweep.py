@@ -30,8 +30,9 @@ from ldsc_jax.agents.methods import METHODS
 from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.runs import vary as vary_lib
-from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, resolve_grid, sweep_from_dict,
-                                 sweep_run, validate)
+from ldsc_jax.runs.sweep import grid as sweep_runs
+from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, resolve_grid,
+                                 sweep_from_dict, sweep_run, validate)
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -141,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if sweep.vary:
-        print(vary_lib.describe(sweep.vary, resolve_grid(sweep, jobs).grid), file=sys.stderr)
+        print(vary_lib.describe(sweep.vary, resolve_grid(sweep, jobs).grid, len(sweep_runs(sweep))), file=sys.stderr)
     code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs,
                                             on_start=announce_backend),
                           f"python -m experiments.sweep --out {out} --resume")

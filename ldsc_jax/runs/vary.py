@@ -164,8 +164,8 @@ def kinds_of(vary: Vary) -> tuple[list[str], list[str]]:
     return [k for k, _ in vary if kinds[k] == "data"], [k for k, _ in vary if kinds[k] != "data"]
 
 
-def describe(vary: Vary, grid: bool) -> str:
-    """One line: how the varied settings split the sweep into programs."""
+def describe(vary: Vary, grid: bool, runs: int) -> str:
+    """One line: how the varied settings split the sweep's `runs` runs into programs."""
     data, program = kinds_of(vary)
     values = dict(vary)
     parts = []
@@ -176,7 +176,7 @@ def describe(vary: Vary, grid: bool) -> str:
     if program:
         n = int(np.prod([len(values[k]) for k in program]))
         parts.append(f"{', '.join(f'{k} x{len(values[k])}' for k in program)} as {n} programs")
-    return f"--vary: {'; '.join(parts)} (per map and method family); each combination is a run of its own folder"
+    return f"--vary: {'; '.join(parts)}; {runs} runs, each in its own folder"
 
 
 def group_agent(vary: Vary, agent: dict[str, Any]) -> dict[str, Any]:

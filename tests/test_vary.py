@@ -1,0 +1,196 @@
+"""Sweeps over settings (`--vary`): how each setting varies, data settings as elements of one
+program, the run folders and per-setting tables of a varied sweep, its refusals and its resume."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from envs_mjx.point_robot import PhysicsConfig
+from experiments import sweep as sweep_mod
+from ldsc_jax.agents.config import ExperimentConfig, LDSCConfig, apply_overrides, setting_kinds
+from ldsc_jax.agents.option_critic import OptionCriticConfig
+from ldsc_jax.classifiers import ClassifierConfig
+from ldsc_jax.learners.ddpg import DDPGConfig
+from ldsc_jax.learners.dqn import DQNConfig
+from ldsc_jax.runs import sweep as sweep_lib
+from ldsc_jax.runs import vary
+from ldsc_jax.train import GridTrainer
+
+DATA = Path(__file__).parent / "data"
+TINY = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16", "gestation=1",
+        "option_init_updates=20", "example_capacity=64")
+CONFIGS = (ExperimentConfig, LDSCConfig, DDPGConfig, DQNConfig, ClassifierConfig, PhysicsConfig, OptionCriticConfig)
+
+
+def tiny(*overrides: str) -> ExperimentConfig:
+    return apply_overrides(ExperimentConfig(method="ldsc", map=str(DATA / "tiny_room.toml"),
+                                            tree=str(DATA / "tiny_room_tree.json"), time_limit=60),
+                           (*TINY, "schedule_steps=2000", *overrides))
+
+
+def test_every_setting_declares_how_a_sweep_varies_it():
+    """Every field of every config class is declared data, program, run or section (a section
+    exactly where the field holds a config), beside its range."""
+    for cls in CONFIGS:
+        names = [f.name for f in dataclasses.fields(cls)]
+        assert sorted(cls.VARIES) == sorted(names), cls.__name__
+        assert sorted(cls.RANGES) == sorted(names), cls.__name__
+        for f in dataclasses.fields(cls):
+            kind = cls.VARIES[f.name]
+            assert kind in ("data", "program", "run", "section"), (cls.__name__, f.name, kind)
+            assert (kind == "section") == dataclasses.is_dataclass(f.default), (cls.__name__, f.name)
+            assert (kind == "section") == (cls.RANGES[f.name] == "section"), (cls.__name__, f.name)
+    kinds = setting_kinds()
+    assert kinds["ddpg.actor_lr"] == "data" and kinds["ddpg.hidden"] == "program" and kinds["method"] == "run"
+    assert kinds["physics.timestep"] == "program" and kinds["option_critic.lr"] == "program"
+
+
+def test_every_data_setting_of_the_agent_is_traced_as_data():
+    """Every agent setting declared data, bound as an array, traces through init, a learning
+    step, the structural work and the gathering of a new option's data without being read as a
+    Python value (which would raise), and each is read where the agent computes with it."""
+    data = [k for k, kind in setting_kinds().items() if kind == "data" and k != "time_limit"]
+    trainer = GridTrainer([tiny()], 1, chunk_steps=1, data_keys=tuple(data))
+    assert trainer.data_keys == tuple(sorted(data))
+    agent, problem = trainer.agent, jax.tree.map(lambda x: x[0], trainer.problems)
+    assert all(isinstance(v, jax.Array) for v in problem.settings.values())
+    for key in data:
+        for path in agent.data_leaves(key):
+            assert path in problem.settings, path
+    bound = lambda p: agent.bind(p)
+    state = jax.eval_shape(lambda p: bound(p).init(jax.random.PRNGKey(0)), problem)
+    jax.eval_shape(lambda s, p: bound(p).step(s), state, problem)
+    jax.eval_shape(lambda s, p: bound(p).structural_update(s), state, problem)
+    jax.eval_shape(lambda s, p: bound(p).fill_option_data(s), state, problem)
+    with pytest.raises(ValueError, match="declared data"):
+        GridTrainer([tiny()], 1, data_keys=("ddpg.hidden",))
+
+
+def test_a_varied_element_equals_its_setting_run_alone():
+    """An element of a grid whose cells differ in a learning rate, a schedule (schedule_steps
+    stretches every exploration schedule) and a count compared at run time (initiation_period)
+    gives bitwise the same state and episodes as that setting's cell in a grid of it alone, with
+    the same settings as data: one program whatever the values (the same compiled code)."""
+    a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3")
+    b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1")
+    varied = GridTrainer([a, b], 1, chunk_steps=50)
+    assert varied.data_keys == ("ddpg.actor_lr", "initiation_period", "schedule_steps")
+    alone = GridTrainer([b, b], 1, chunk_steps=50, padding=varied.padding, data_keys=varied.data_keys)
+    lowered = lambda t: t.programs.chunk.lower(t.abstract_state(), t.problems).as_text()
+    assert lowered(varied) == lowered(alone)
+    out = {}
+    for name, trainer in (("varied", varied), ("alone", alone)):
+        state, rows = trainer.init(jax.random.PRNGKey(0)), []
+        for _ in range(3):
+            state, log = trainer.train_chunk(state)
+            rows += log.rows()
+        out[name] = state, rows
+    (varied_state, varied_rows), (alone_state, alone_rows) = out["varied"], out["alone"]
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(varied_state)[0], jax.tree.leaves(alone_state)):
+        np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[1], err_msg=jax.tree_util.keystr(path))
+    assert [r for r in varied_rows if r["seed"] == 1] == [r for r in alone_rows if r["seed"] == 1]
+    # The values do matter: the other element learned differently.
+    actor = lambda s: np.asarray(jax.tree.leaves(s.learners.actor_params)[0])
+    assert not np.array_equal(actor(varied_state)[0], actor(varied_state)[1])
+    assert int(np.asarray(varied_state.options.trained).sum()) > 2 * varied.agent.S   # options were created
+
+
+@pytest.mark.parametrize("argv, phrase", [
+    (["--vary", "nonsense=1,2"], "--vary 'nonsense=1,2': unknown setting 'nonsense'"),
+    (["--vary", "ddpg=1,2"], "'ddpg' is a config section"),
+    (["--vary", "gestation=3"], "needs at least two different values"),
+    (["--vary", "gestation=3,3"], "needs at least two different values"),
+    (["--vary", "gestation=3,3.5"], "--vary gestation=3.5: expected an int"),
+    (["--vary", "ddpg.actor_lr=1e-4,-1"], "--vary ddpg.actor_lr=-1: must be > 0"),
+    (["--vary", "gamma=0.9,1.5"], "--vary gamma=1.5: must be in (0, 1]"),
+    (["--vary", "gestation=3,4", "--set", "gestation=2"], "--vary gestation: also given to --set"),
+    (["--vary", "gestation=3,4", "--vary", "gestation=5,6"], "--vary gestation: given twice"),
+    (["--vary", "map=a,b"], "give them to --maps"),
+    (["--vary", "gestation"], "expected KEY=V1,V2"),
+    (["--vary", "option_critic.lr=1e-3,1e-4"], "--vary option_critic.lr: no method of the sweep reads it"),
+])
+def test_bad_vary_input_exits_2_before_writing(tmp_path, capsys, argv, phrase):
+    out = tmp_path / "never"
+    assert sweep_mod.main(argv + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and phrase in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_vary_labels_runs_and_splits_programs_by_kind():
+    sweep = sweep_mod.parse_args(["--methods", "ldsc,option_critic", "--vary", "ddpg.actor_lr=1e-4,3e-4",
+                                  "--vary", "ddpg.hidden=[64,64],[32,32]", "--out", "/nonexistent/x"])[0]
+    assert sweep.vary == (("ddpg.actor_lr", ("0.0001", "0.0003")), ("ddpg.hidden", ("[64, 64]", "[32, 32]")))
+    labels = [c[2] for c in sweep_lib.grid(sweep)]
+    assert labels == ["ldsc@ddpg.actor_lr=0.0001,ddpg.hidden=64x64", "ldsc@ddpg.actor_lr=0.0001,ddpg.hidden=32x32",
+                      "ldsc@ddpg.actor_lr=0.0003,ddpg.hidden=64x64", "ldsc@ddpg.actor_lr=0.0003,ddpg.hidden=32x32",
+                      "option_critic"]                   # Option-Critic reads neither: one run
+    config = sweep_lib.run_config(sweep, "far_key", "ldsc", labels[1])
+    assert config.agent.ddpg.actor_lr == 1e-4 and config.agent.ddpg.hidden == (32, 32)
+    sweep = sweep_lib.resolve_grid(sweep, jobs=2)
+    assert sweep.grid is True                            # data settings varied: one program by default
+    groups = sweep_lib.grid_groups(sweep)
+    assert [[labels[i] for i in g] for g in groups] == [[labels[0], labels[2]], [labels[1], labels[3]]]
+    assert vary.describe(sweep.vary, True, 5) == ("--vary: ddpg.actor_lr x2 as data in one program; ddpg.hidden x2 "
+                                                  "as 2 programs; 5 runs, each in its own folder")
+    saved = json.loads(json.dumps(dataclasses.asdict(sweep)))
+    assert sweep_lib.sweep_from_dict(saved) == sweep
+
+
+def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_path, capsys):
+    """One program (OUT/grid) trains both learning rates; each has its run folder with its own
+    settings, Table I labels its rows by them, a table per setting compares them, and the sweep
+    resumes (nothing to train) and refuses another --vary."""
+    out = tmp_path / "out"
+    args = ["--maps", str(DATA / "tiny_room.toml"), "--tree", str(DATA / "tiny_room_tree.json"), "--methods", "ldsc",
+            "--seeds", "2", "--episodes", "3", "--chunk-steps", "100", "--eval-every", "2", "--eval-episodes", "1",
+            "--checkpoint-every", "1", "--set", "ddpg.hidden=[32,32]", "--set", "replay_capacity=5000",
+            "--set", "smdp_capacity=500", "--set", "example_capacity=64", "--vary", "ddpg.actor_lr=1e-4,1e-3",
+            "--no-progress", "--jobs", "2", "--out", str(out)]
+    assert sweep_mod.main(args) == 0
+    err = capsys.readouterr().err
+    assert "--vary: ddpg.actor_lr x2 as data in one program; 2 runs, each in its own folder" in err
+    assert (out / "grid" / "summary.json").exists() and not (out / "grid1").exists()
+    for value in (1e-4, 1e-3):
+        run_dir = out / "tiny_room" / f"ldsc@ddpg.actor_lr={json.dumps(value)}"
+        saved = json.loads((run_dir / "config.json").read_text())
+        assert saved["config"]["agent"]["ddpg"]["actor_lr"] == value
+        assert json.loads((run_dir / "summary.json").read_text())["seeds"] == 2
+    assert json.loads((out / "sweep.json").read_text())["vary"] == [["ddpg.actor_lr", ["0.0001", "0.001"]]]
+    table = (out / "results.md").read_text()
+    assert "| tiny_room | ldsc@ddpg.actor_lr=0.0001 |" in table and "| tiny_room | ldsc@ddpg.actor_lr=0.001 |" in table
+    assert "By ddpg.actor_lr (data in one program; values 0.0001, 0.001;" in table
+    assert "| map | method | ddpg.actor_lr | runs | seeds | greedy success % (95% CI) | IQM |" in table
+    assert "| tiny_room | ldsc | 0.0001 | 1 | 2 |" in table and "| tiny_room | ldsc | 0.001 | 1 | 2 |" in table
+    rows = (out / vary.BY_SETTING_CSV).read_text().splitlines()
+    assert rows[0].startswith("map,method,setting,value,runs,seeds,success_mean") and len(rows) == 3
+    summaries = {d.name: (d / "summary.json").read_text() for d in (out / "tiny_room").iterdir()}
+    assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
+    assert {d.name: (d / "summary.json").read_text() for d in (out / "tiny_room").iterdir()} == summaries
+    capsys.readouterr()
+    assert sweep_mod.main(["--out", str(out), "--resume", "--vary", "ddpg.actor_lr=1e-4,3e-4"]) == 2
+    assert "keeps the --vary it started with (--vary ddpg.actor_lr=0.0001,0.001)" in capsys.readouterr().err
+    (out / "results.md").unlink()
+    from experiments import table
+    assert table.main([str(out)]) == 0 and "By ddpg.actor_lr" in (out / "results.md").read_text()
+
+
+def test_vary_bench_times_one_program_against_one_run_per_value(tmp_path, capsys):
+    from experiments import bench
+    small = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16")
+    args = ["vary", "--map", str(DATA / "tiny_room.toml"), "--method", "ddpg", "--seeds", "1", "--steps", "5",
+            "--vary", "ddpg.actor_lr=1e-4,1e-3", "--json", str(tmp_path / "v.json")] + sum((["--set", o] for o in small), [])
+    assert bench.main(args) == 0
+    grid, first, second, total = json.loads((tmp_path / "v.json").read_text())
+    assert grid["elements"] == 2 and grid["data_keys"] == ["ddpg.actor_lr"] and grid["ms_per_step"] > 0
+    assert (first["values"], second["values"]) == (["0.0001"], ["0.001"])
+    assert total["compile_s"] == first["compile_s"] + second["compile_s"] and total["elements"] == 2
+    assert "one program / one after another: step time" in capsys.readouterr().out
+    assert bench.main(["vary", "--vary", "ddpg.hidden=[8],[16]"]) == 2
+    assert bench.main(["vary", "--vary", "gestation=2"]) == 2
+    assert bench.main(["vary", "--method", "option_critic"]) == 2
+    assert capsys.readouterr().err.count("error:") == 3
