@@ -248,6 +248,8 @@ class GridTrainer(Trainer):
             shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
             padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
+        if "gestation" in self.data_keys and padding.gestation is None:
+            padding = dataclasses.replace(padding, gestation=max(c.agent.gestation for c in configs))
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
         agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
         for agent in agents:
@@ -297,4 +299,5 @@ def padding_from(padding: GridPadding | dict | None) -> GridPadding | None:
     """A `GridPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
     if padding is None or isinstance(padding, GridPadding):
         return padding
-    return GridPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])
+    return GridPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"],
+                       gestation=padding.get("gestation"))

@@ -99,7 +99,7 @@ def test_methods_are_data_in_one_program(grids):
 def test_grid_refuses_cells_it_cannot_batch():
     with pytest.raises(ValueError, match="own agent"):
         GridTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
-    other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
+    other = apply_overrides(cell("key_room", "dsc"), ("positive_window=10",))
     with pytest.raises(ValueError, match="different agent or physics settings"):
         GridTrainer([cell("key_room", "ldsc"), other], 1)
     with pytest.raises(ValueError, match="different agent or physics settings"):

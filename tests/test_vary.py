@@ -72,13 +72,15 @@ def test_every_data_setting_of_the_agent_is_traced_as_data():
 
 def test_a_varied_element_equals_its_setting_run_alone():
     """An element of a grid whose cells differ in a learning rate, a schedule (schedule_steps
-    stretches every exploration schedule) and a count compared at run time (initiation_period)
-    gives bitwise the same state and episodes as that setting's cell in a grid of it alone, with
-    the same settings as data: one program whatever the values (the same compiled code)."""
-    a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3")
-    b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1")
+    stretches every exploration schedule) and counts compared at run time (initiation_period;
+    gestation, whose hits the grid records up to its largest) gives bitwise the same state and
+    episodes as that setting's cell in a grid of it alone with the same settings as data and
+    the same padding: one program whatever the values (the same compiled code)."""
+    a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3", "gestation=2")
+    b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1", "gestation=1")
     varied = GridTrainer([a, b], 1, chunk_steps=50)
-    assert varied.data_keys == ("ddpg.actor_lr", "initiation_period", "schedule_steps")
+    assert varied.data_keys == ("ddpg.actor_lr", "gestation", "initiation_period", "schedule_steps")
+    assert varied.padding.gestation == 2 and varied.agent.trigger_rows == 2
     alone = GridTrainer([b, b], 1, chunk_steps=50, padding=varied.padding, data_keys=varied.data_keys)
     lowered = lambda t: t.programs.chunk.lower(t.abstract_state(), t.problems).as_text()
     assert lowered(varied) == lowered(alone)
@@ -106,7 +108,7 @@ def test_a_varied_element_equals_its_setting_run_alone():
     (["--vary", "gestation=3,3"], "needs at least two different values"),
     (["--vary", "gestation=3,3.5"], "--vary gestation=3.5: expected an int"),
     (["--vary", "ddpg.actor_lr=1e-4,-1"], "--vary ddpg.actor_lr=-1: must be > 0"),
-    (["--vary", "gamma=0.9,1.5"], "--vary gamma=1.5: must be in (0, 1]"),
+    (["--vary", "gamma=0.9,1.5"], "--vary gamma=1.5: LDSCConfig.gamma must be in (0, 1]"),
     (["--vary", "gestation=3,4", "--set", "gestation=2"], "--vary gestation: also given to --set"),
     (["--vary", "gestation=3,4", "--vary", "gestation=5,6"], "--vary gestation: given twice"),
     (["--vary", "map=a,b"], "give them to --maps"),
@@ -142,41 +144,51 @@ def test_vary_labels_runs_and_splits_programs_by_kind():
 
 
 def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_path, capsys):
-    """One program (OUT/grid) trains both learning rates; each has its run folder with its own
-    settings, Table I labels its rows by them, a table per setting compares them, and the sweep
-    resumes (nothing to train) and refuses another --vary."""
+    """One program (OUT/grid) trains every combination of two learning rates and two gestations;
+    each has its run folder with its own settings (which reads back as a run), Table I labels
+    its rows by them, a table per setting compares its values, and the sweep resumes (nothing
+    to train) and refuses another --vary."""
+    from ldsc_jax import runs
     out = tmp_path / "out"
     args = ["--maps", str(DATA / "tiny_room.toml"), "--tree", str(DATA / "tiny_room_tree.json"), "--methods", "ldsc",
             "--seeds", "2", "--episodes", "3", "--chunk-steps", "100", "--eval-every", "2", "--eval-episodes", "1",
             "--checkpoint-every", "1", "--set", "ddpg.hidden=[32,32]", "--set", "replay_capacity=5000",
             "--set", "smdp_capacity=500", "--set", "example_capacity=64", "--vary", "ddpg.actor_lr=1e-4,1e-3",
-            "--no-progress", "--jobs", "2", "--out", str(out)]
+            "--vary", "gestation=1,2", "--no-progress", "--jobs", "2", "--out", str(out)]
     assert sweep_mod.main(args) == 0
     err = capsys.readouterr().err
-    assert "--vary: ddpg.actor_lr x2 as data in one program; 2 runs, each in its own folder" in err
+    assert "--vary: ddpg.actor_lr x2, gestation x2 as data in one program; 4 runs, each in its own folder" in err
     assert (out / "grid" / "summary.json").exists() and not (out / "grid1").exists()
-    for value in (1e-4, 1e-3):
-        run_dir = out / "tiny_room" / f"ldsc@ddpg.actor_lr={json.dumps(value)}"
-        saved = json.loads((run_dir / "config.json").read_text())
-        assert saved["config"]["agent"]["ddpg"]["actor_lr"] == value
-        assert json.loads((run_dir / "summary.json").read_text())["seeds"] == 2
-    assert json.loads((out / "sweep.json").read_text())["vary"] == [["ddpg.actor_lr", ["0.0001", "0.001"]]]
+    for lr in ("0.0001", "0.001"):
+        for gestation in (1, 2):
+            run_dir = out / "tiny_room" / f"ldsc@ddpg.actor_lr={lr},gestation={gestation}"
+            agent = json.loads((run_dir / "config.json").read_text())["config"]["agent"]
+            assert (agent["ddpg"]["actor_lr"], agent["gestation"]) == (float(lr), gestation)
+            assert json.loads((run_dir / "summary.json").read_text())["seeds"] == 2
+    trainer, _, _ = runs.load(run_dir)
+    assert trainer.config.agent.gestation == 2 and trainer.agent.trigger_rows == 2
+    trainer, _, _ = runs.load(out / "tiny_room" / "ldsc@ddpg.actor_lr=0.001,gestation=1")
+    assert trainer.config.agent.gestation == 1 and trainer.agent.trigger_rows == 2   # the grid's padding
+    assert json.loads((out / "sweep.json").read_text())["vary"] == [["ddpg.actor_lr", ["0.0001", "0.001"]],
+                                                                    ["gestation", ["1", "2"]]]
     table = (out / "results.md").read_text()
-    assert "| tiny_room | ldsc@ddpg.actor_lr=0.0001 |" in table and "| tiny_room | ldsc@ddpg.actor_lr=0.001 |" in table
-    assert "By ddpg.actor_lr (data in one program; values 0.0001, 0.001;" in table
+    assert "| tiny_room | ldsc@ddpg.actor_lr=0.0001,gestation=1 |" in table
+    assert "By ddpg.actor_lr (data in one program; values 0.0001, 0.001, pooled over gestation;" in table
     assert "| map | method | ddpg.actor_lr | runs | seeds | greedy success % (95% CI) | IQM |" in table
-    assert "| tiny_room | ldsc | 0.0001 | 1 | 2 |" in table and "| tiny_room | ldsc | 0.001 | 1 | 2 |" in table
+    assert "| tiny_room | ldsc | 0.0001 | 2 | 4 |" in table and "| tiny_room | ldsc | 0.001 | 2 | 4 |" in table
+    assert "| map | method | gestation | runs |" in table and "| tiny_room | ldsc | 2 | 2 | 4 |" in table
     rows = (out / vary.BY_SETTING_CSV).read_text().splitlines()
-    assert rows[0].startswith("map,method,setting,value,runs,seeds,success_mean") and len(rows) == 3
+    assert rows[0].startswith("map,method,setting,value,runs,seeds,success_mean") and len(rows) == 5
     summaries = {d.name: (d / "summary.json").read_text() for d in (out / "tiny_room").iterdir()}
     assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
     assert {d.name: (d / "summary.json").read_text() for d in (out / "tiny_room").iterdir()} == summaries
     capsys.readouterr()
     assert sweep_mod.main(["--out", str(out), "--resume", "--vary", "ddpg.actor_lr=1e-4,3e-4"]) == 2
-    assert "keeps the --vary it started with (--vary ddpg.actor_lr=0.0001,0.001)" in capsys.readouterr().err
+    assert ("keeps the --vary it started with (--vary ddpg.actor_lr=0.0001,0.001 --vary gestation=1,2)"
+            in capsys.readouterr().err)
     (out / "results.md").unlink()
     from experiments import table
-    assert table.main([str(out)]) == 0 and "By ddpg.actor_lr" in (out / "results.md").read_text()
+    assert table.main([str(out)]) == 0 and "By gestation" in (out / "results.md").read_text()
 
 
 def test_vary_bench_times_one_program_against_one_run_per_value(tmp_path, capsys):

@@ -83,7 +83,7 @@ class LDSCConfig:
     # How a sweep varies each setting (ldsc_jax.runs.vary; see DDPGConfig.VARIES). schedule_steps is data:
     # the agent reads only the schedules it stretches, which each element's config computes.
     VARIES = {"max_options": "program", "option_timeout": "program", "global_option_steps": "program",
-              "gestation": "program", "positive_window": "program", "initiation_period": "data",
+              "gestation": "data", "positive_window": "program", "initiation_period": "data",
               "example_capacity": "program", "start_memory": "program", "chain_coverage": "data",
               "replay_capacity": "program", "smdp_capacity": "program", "gamma": "data", "schedule_steps": "data",
               "intra_option": "program", "option_init_q": "program", "option_updates": "program",

@@ -192,6 +192,9 @@ class LDSC:
             option_slots=jnp.int32(slots))
         self.obs_size = env.observation_size
         self.exec_len = max(config.option_timeout, config.global_option_steps)   # longest option execution
+        self.trigger_rows = config.gestation if padding is None or padding.gestation is None else padding.gestation
+        if self.trigger_rows < config.gestation:
+            raise ValueError(f"gestation {config.gestation} exceeds the padding's {self.trigger_rows}")
         self.memory = config.option_memory or config.replay_capacity
 
     def bind(self, problem: Problem) -> "LDSC":
@@ -254,7 +257,7 @@ class LDSC:
             option_replay=replay.init(c.smdp_capacity, option_item),
             subgoal_replay=replay.init(c.smdp_capacity, subgoal_item),
             options=opt.init_table(S, O, c.example_capacity, c.start_memory,
-                                   self.problem.tree_subgoals & (self.problem.option_slots > 1), c.gestation, D),
+                                   self.problem.tree_subgoals & (self.problem.option_slots > 1), self.trigger_rows, D),
             key=key, env_steps=i0, episodes=i0, task_success_ema=jnp.zeros(self.T), task_stage=stage)
 
     def _fresh_control(self, obs: jax.Array, task: jax.Array) -> Control:
@@ -653,7 +656,7 @@ class LDSC:
     def trigger_values(self, option_dqn: dqn.DQNState, table: opt.OptionTable) -> jax.Array:
         """[S, O] the best value, among each slot's gestation hits, of the option that caused the
         hit, at the state it started from (DSC's `get_init_q_value_for_new_option`)."""
-        S, O, G = self.S, self.O, self.config.gestation
+        S, O, G = self.S, self.O, self.trigger_rows      # hits never exceed the gestation, at most the rows
         g = jnp.broadcast_to(jnp.arange(S)[:, None, None], (S, O, G))
         q = self.option_values(option_dqn.params, table.trigger_obs, g)                   # [S, O, G, O]
         q = jnp.take_along_axis(q, table.trigger_option[..., None], axis=-1)[..., 0]

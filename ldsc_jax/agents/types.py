@@ -80,6 +80,7 @@ class GridPadding:
     env: Padding
     tasks: int = 1
     plans: int = 1
+    gestation: int | None = None   # gestation hits recorded per option: the grid's largest gestation (None: own)
 
 
 @struct.dataclass
