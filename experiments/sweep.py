@@ -64,7 +64,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
-    p.add_argument("--vary", action="append", default=None, metavar="KEY=V1,V2,...",
+    p.add_argument("--vary", action="append", dest="vary_items", default=None, metavar="KEY=V1,V2,...",
                    help="train every combination of these values (repeatable; keys and values as --set takes them): "
                         "one run folder each, OUT/MAP/METHOD@KEY=VALUE,...; settings declared data (learning rates, "
                         "schedules, counts compared at run time) train as elements of one program, the others split "
@@ -99,7 +99,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
         sweep = load_sweep_config(out)
         check_resumed(sweep, given, args.set or ())
-        if args.vary and vary_lib.parse(args.vary, base=apply_overrides(ExperimentConfig(), sweep.overrides)) != sweep.vary:
+        base = apply_overrides(ExperimentConfig(), sweep.overrides)
+        if args.vary_items and vary_lib.parse(args.vary_items, base=base) != sweep.vary:
             raise BadInput(f"a resumed sweep keeps the --vary it started with ({vary_text(sweep)}); start a new "
                            "sweep in another --out for other settings")
         return sweep, out, True, not args.no_progress, devices, args.jobs
@@ -121,9 +122,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     if args.loggers is not None:
         given["loggers"] = tuple(dict.fromkeys(args.loggers))
     sweep = dataclasses.replace(sweep, **given)
-    if args.vary:
+    if args.vary_items:
         base = apply_overrides(ExperimentConfig(), sweep.overrides)
-        sweep = dataclasses.replace(sweep, vary=vary_lib.parse(args.vary, args.set or (), base))
+        sweep = dataclasses.replace(sweep, vary=vary_lib.parse(args.vary_items, args.set or (), base))
     return sweep, out, False, not args.no_progress, devices, args.jobs
 
 

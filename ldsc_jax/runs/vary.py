@@ -71,10 +71,10 @@ def parse(items: Sequence[str], set_items: Sequence[str] = (), base: ExperimentC
         raw_key, raw = item.split("=", 1)
         key = canonical_key(raw_key.strip())
         if key not in kinds:
-            sections = {k.split(".")[0] for k in kinds}
-            hint = (f"{key!r} is a config section; vary one of its settings, e.g. {key}.{next(k for k in kinds if k.startswith(key + '.')).split('.', 1)[1]}"
-                    if key in sections else f"unknown setting {key!r}; settings are named as --set takes them, e.g. "
-                    "gestation, ddpg.actor_lr, option_dqn.lr")
+            inside = [k for k in kinds if k.startswith(key + ".")]
+            hint = (f"{key!r} is a config section; vary one of its settings, e.g. {inside[0]}" if inside else
+                    f"unknown setting {key!r}; settings are named as --set takes them, e.g. gestation, "
+                    "ddpg.actor_lr, option_dqn.lr")
             raise BadInput(f"--vary {item!r}: {hint}")
         if kinds[key] == "run":
             flag = {"method": "--methods", "map": "--maps", "tree": "--tree"}[key]
