@@ -125,6 +125,11 @@ def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, m
     (tmp_path / "e" / "results.md").unlink()
     assert table_mod.main([str(tmp_path / "e")]) == 0                # the export alone rebuilds the same table
     assert (tmp_path / "e" / "results.md").read_text() == table
+    # An export is itself a sweep folder (its logs gzipped): a sweep resumed from it exports again.
+    assert table_mod.main([str(tmp_path / "e"), "--export", str(tmp_path / "e2")]) == 0
+    assert (tmp_path / "e2" / "tiny_room" / "ddpg" / "episodes.jsonl.gz").read_bytes() == \
+        (copy / "episodes.jsonl.gz").read_bytes()
+    assert (tmp_path / "e2" / "results.md").read_text() == table
     assert table_mod.main([str(tmp_path / "nothing")]) == 2
     assert table_mod.main([str(tmp_path / "s"), "--export", str(tmp_path / "s")]) == 2
     assert "no sweep.json" in capsys.readouterr().err

@@ -401,7 +401,11 @@ def export_results(out: Path, dest: Path) -> list[str]:
         for name in EXPORTED:
             if (run_dir / name).exists():
                 shutil.copyfile(run_dir / name, copy / name)
-        (copy / "episodes.jsonl.gz").write_bytes(gzip.compress((run_dir / "episodes.jsonl").read_bytes(), mtime=0))
+        log = run_dir / "episodes.jsonl"
+        if log.exists():
+            (copy / "episodes.jsonl.gz").write_bytes(gzip.compress(log.read_bytes(), mtime=0))
+        else:                               # a run that was itself exported: its log is gzipped already
+            shutil.copyfile(log.with_name(log.name + ".gz"), copy / "episodes.jsonl.gz")
         done.append(f"{Path(map_name).stem}/{label}")
     write_results(dest, sweep)
     return done
