@@ -59,16 +59,18 @@ class Trainer:
     """The compiled programs of one (config, n_seeds, devices): `init`, `train_chunk`, `evaluate`.
 
     `devices`: how many devices share the seeds (None: every device; fewer when that count
-    does not divide n_seeds, see `sharding.devices_for`)."""
+    does not divide n_seeds, see `sharding.devices_for`). `run_steps`: the run's step budget
+    per seed, over which the agent stretches its exploration schedules unless its config names
+    `schedule_steps` (None: they stay at DSC's scale)."""
 
     def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-                 padding: GridPadding | None = None):
+                 padding: GridPadding | None = None, run_steps: int | None = None):
         env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics, padding=padding and padding.env)
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
-        agent = build_agent(config, env, tree, padding)
-        self.padding = padding
+        agent = build_agent(config, env, tree, padding, run_steps)
+        self.padding, self.run_steps = padding, run_steps
         self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices,
-                    programs_key(type(self), [(config, env)], n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), [(config, env)], n_seeds, chunk_steps, devices, padding, run_steps))
 
     def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
                chunk_steps: int, devices: int | None, key: tuple) -> None:
@@ -219,10 +221,12 @@ class GridTrainer(Trainer):
     default the smallest that covers them), so the grid has one shape whatever its cells. An
     element's random streams come from its own seed number alone, so its results do not depend
     on what else the batch holds, given the same padding. The cells must share one agent config
-    (`ExperimentConfig.agent`, including `schedule_steps`) and one physics (`ExperimentConfig.physics`)."""
+    (`ExperimentConfig.agent`) and one physics (`ExperimentConfig.physics`); `run_steps` is
+    their step budget (see `Trainer`)."""
 
     def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
-                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0):
+                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0,
+                 run_steps: int | None = None):
         configs = list(configs)
         if not configs:
             raise ValueError("a grid needs at least one cell")
@@ -240,22 +244,23 @@ class GridTrainer(Trainer):
             padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
-        agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
-        self.cells, self.padding, self.cell_agents = configs, padding, agents
+        agents = [build_agent(c, env, tree, padding, run_steps) for c, env, tree in zip(configs, envs, trees)]
+        self.cells, self.padding, self.cell_agents, self.run_steps = configs, padding, agents, run_steps
         self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)
         # [cells, n_seeds] the elements of each cell, in its own seed order
         self.cell_elements = np.arange(len(configs) * n_seeds).reshape(len(configs), n_seeds)
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
                     seeds, chunk_steps, devices,
-                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding,
+                                 run_steps))
 
 
 def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,
-                 devices: int | None, padding: GridPadding | None) -> tuple:
+                 devices: int | None, padding: GridPadding | None, run_steps: int | None = None) -> tuple:
     """What a trainer's programs compute: its class, each (config, env) cell's settings with the
     contents of its map and tree files (a file edited in between gives a new key), the seed count,
-    chunk length, device count and padding."""
+    chunk length, device count, padding and step budget."""
     digest = lambda path: hashlib.sha1(Path(path).read_bytes()).hexdigest()
     keys = []
     for c, env in cells:
@@ -264,21 +269,25 @@ def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds:
             files.append(digest(resolve_tree_path(c.tree, env.name)))
         keys.append((json.dumps(config_to_dict(c), sort_keys=True, default=str), *files))
     return (kind.__qualname__, tuple(keys), n_seeds, chunk_steps, devices,
-            None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str))
+            None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str),
+            run_steps)
 
 
-def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None) -> Agent:
-    """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic)."""
+def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None,
+                run_steps: int | None = None) -> Agent:
+    """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic); `run_steps`:
+    the run's step budget (see `Trainer`)."""
     if get_method(config.method).skill_chaining:
-        return LDSC(config.agent, env, tree, config.method, padding)
+        return LDSC(config.agent, env, tree, config.method, padding, run_steps)
     return OptionCritic(config.option_critic, env)
 
 
 def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-               padding: GridPadding | dict | None = None) -> Trainer:
+               padding: GridPadding | dict | None = None, run_steps: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use); `padding`: the counts
-    of the grid it was a cell of (`GridTrainer`), whose state it then reads and writes."""
-    return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding))
+    of the grid it was a cell of (`GridTrainer`), whose state it then reads and writes;
+    `run_steps`: the run's step budget (see `Trainer`)."""
+    return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding), run_steps)
 
 
 def padding_from(padding: GridPadding | dict | None) -> GridPadding | None:

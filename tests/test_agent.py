@@ -361,16 +361,19 @@ def replay_numbers(buf):
 
 
 def test_exploration_schedules_scale_with_the_run():
-    from ldsc_jax.runs import RunSpec, with_schedule_budget
-    config = with_schedule_budget(ExperimentConfig(map="key_room"), RunSpec(episodes=120)).agent
-    assert config.schedule_steps == 120 * 150
-    ddpg_c, option_c, subgoal_c = config.scaled_learners()
+    from ldsc_jax.runs import RunSpec
+    experiment = ExperimentConfig(map="key_room")
+    budget = RunSpec(episodes=120).planned(experiment).step_budget
+    assert budget == 120 * 150 and RunSpec(episodes=120, max_steps=9000).planned(experiment).step_budget == 9000
+    config = experiment.agent
+    assert config.schedule_steps is None                       # the user's setting stays as given
+    ddpg_c, option_c, subgoal_c = config.scaled_learners(budget)
     f = 18_000 / 200_000
     assert option_c.eps_linear_steps == round(50_000 * f) == 4500
     assert subgoal_c.eps_linear_steps == round(150 * f)
     np.testing.assert_allclose([ddpg_c.eps_decay, ddpg_c.eps_decay_option], [1e-5 / f, 2e-5 / f])
     assert LDSCConfig().scaled_learners()[1].eps_linear_steps == 50_000       # unscaled: DSC's numbers
-    assert with_schedule_budget(ExperimentConfig.of(schedule_steps=5), RunSpec()).agent.schedule_steps == 5
+    assert ExperimentConfig.of(schedule_steps=5).agent.schedule_length(budget) == 5    # given: it wins
 
 
 def test_trainers_of_the_same_settings_share_their_programs(tmp_path):

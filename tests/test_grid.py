@@ -10,7 +10,6 @@ import pytest
 import envs_mjx
 from envs_mjx.point_robot import PARKED
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-from ldsc_jax.runs.spec import with_schedule_budget
 from ldsc_jax.train import GridTrainer
 from tests.test_envs import waypoint_run
 
@@ -132,7 +131,7 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     from ldsc_jax.runs.sweep import started_grid_configs
     started = started_grid_configs(tmp_path / "b" / "grid")
     assert list(started) == [f"{m}/{k}" for m, k in CELLS[:2]]
-    assert list(started.values()) == [with_schedule_budget(c.config, spec) for c in grid_cells(tmp_path / "b")]
+    assert list(started.values()) == [c.config for c in grid_cells(tmp_path / "b")]
     resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
     strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]

@@ -380,8 +380,7 @@ def test_a_seed_whose_parameters_become_nan_is_frozen_and_the_others_go_on_bitwi
     from ldsc_jax.runs.sweep import table_rows
     from ldsc_jax.train import make_train
     config, spec = config_and_spec()
-    config = runs.with_schedule_budget(config, spec)
-    trainer = make_train(config, 2, 100)
+    trainer = make_train(config, 2, 100, run_steps=spec.planned(config).step_budget)
     reference = trainer.init(jax.random.PRNGKey(0))
     for _ in range(3):
         reference, _ = trainer.train_chunk(reference)

@@ -45,8 +45,9 @@ class LDSCConfig:
     smdp_capacity: int = 10_000      # SMDP transitions per seed for each DQN
     gamma: float = 0.99
     # Exploration schedules (option/subgoal DQN epsilon, DDPG noise decay) are given at DSC's
-    # scale and stretched by schedule_steps / DSC_RUN_STEPS; None keeps them as given.
-    # experiments.train sets it to the run's step budget (episodes x time limit).
+    # scale and stretched by schedule_steps / DSC_RUN_STEPS; None: by the run's step budget
+    # (episodes x time limit, at most max_steps), which a run passes to its agent; an agent
+    # built without one keeps them as given.
     schedule_steps: int | None = None
     intra_option: bool = True        # option DQN: a transition from every step of an execution in the initiation set (DSC)
     option_init_q: float | None = 0.0  # a new option's value; None: the max value of the options that triggered it (DSC)
@@ -118,14 +119,19 @@ class LDSCConfig:
             if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
                 raise ValueError(f"LDSCConfig.{name} must be a positive integer or null, got {value!r}")
 
-    @property
-    def schedule_scale(self) -> float:
-        """The factor that stretches DSC's exploration schedules to this run's length."""
-        return 1.0 if self.schedule_steps is None else self.schedule_steps / DSC_RUN_STEPS
+    def schedule_length(self, run_steps: int | None = None) -> int | None:
+        """The env steps the exploration schedules stretch over: `schedule_steps` if given, else
+        `run_steps` (the run's step budget); None: neither, the schedules stay at DSC's scale."""
+        return self.schedule_steps if self.schedule_steps is not None else run_steps
 
-    def scaled_learners(self) -> tuple[DDPGConfig, DQNConfig, DQNConfig]:
+    def schedule_scale(self, run_steps: int | None = None) -> float:
+        """The factor that stretches DSC's exploration schedules to `schedule_length`."""
+        steps = self.schedule_length(run_steps)
+        return 1.0 if steps is None else steps / DSC_RUN_STEPS
+
+    def scaled_learners(self, run_steps: int | None = None) -> tuple[DDPGConfig, DQNConfig, DQNConfig]:
         """(ddpg, option_dqn, subgoal_dqn) with their exploration schedules stretched by `schedule_scale`."""
-        f = self.schedule_scale
+        f = self.schedule_scale(run_steps)
         stretch = lambda dqn: dataclasses.replace(dqn, eps_linear_steps=max(1, round(dqn.eps_linear_steps * f)))
         ddpg = dataclasses.replace(self.ddpg, eps_decay=self.ddpg.eps_decay / f,
                                    eps_decay_option=self.ddpg.eps_decay_option / f)

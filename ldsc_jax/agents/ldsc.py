@@ -151,9 +151,10 @@ class LDSC:
     """
 
     def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc",
-                 padding: GridPadding | None = None):
+                 padding: GridPadding | None = None, run_steps: int | None = None):
         self.config, self.env, self.tree = config, env, tree
-        self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
+        # The run's step budget stretches the exploration schedules unless the config names its own.
+        self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners(run_steps)
         self.S = env.n_subgoals
         self.method = get_method(method)
         if not self.method.skill_chaining:

@@ -16,9 +16,9 @@ from ldsc_jax.runs.loop import Interrupted, RunDied, RunWriteError, interrupted_
 from ldsc_jax.runs.restore import (check_checkpoint, check_init_from, init_from, load, load_run_config,
                                    load_trainer, restore_state, resume_settings)
 from ldsc_jax.runs.loggers import RunLoggers, check_loggers
-from ldsc_jax.runs.spec import EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec
 from ldsc_jax.runs.validation import resolve_devices, validate_config
 
 __all__ = ["BadInput", "EXIT_BAD_INPUT", "Interrupted", "LOGGERS", "RunDied", "RunLoggers", "RunSpec", "RunWriteError", "interrupted_line", "is_fresh", "check_checkpoint", "check_init_from", "check_loggers", "evaluate", "init_from",
            "load", "load_run_config", "load_trainer", "resolve_devices", "restore_state", "resume_settings", "run",
-           "validate_config", "with_schedule_budget"]
+           "validate_config"]

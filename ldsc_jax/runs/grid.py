@@ -26,7 +26,7 @@ from ldsc_jax.runs import logs
 from ldsc_jax.runs.loggers import RunLoggers, forget
 from ldsc_jax.runs.loop import Job, interrupt_signals, run_job
 from ldsc_jax.runs.restore import has_checkpoint
-from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.train import GridTrainer
 
@@ -46,13 +46,19 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
     """Train `cells` (`spec.seeds` seeds each) as one program into `out`, then write every cell's
     run folder; returns the cells' summaries (None if stopped by `stop_after_chunks`). The
     caller holds the lock of the folder `out` lies in (a sweep's)."""
-    configs = [with_schedule_budget(c.config, spec) for c in cells]
-    trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices)
+    configs = [c.config for c in cells]
+    # Each cell's step budget; their exploration schedules must agree (equal budgets, or schedule_steps given).
+    budgets = [spec.planned(c).step_budget for c in configs]
+    if len({c.agent.schedule_length(b) for c, b in zip(configs, budgets)}) > 1:
+        raise ValueError("the cells' step budgets differ (their time limits or episodes); a grid shares one "
+                         "(run them as separate grids, or give schedule_steps)")
+    spec = spec.planned(configs[0])
+    trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices, run_steps=spec.step_budget)
     padding = dataclasses.asdict(trainer.padding)
     settings = {"grid": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
                 "padding": padding, "run": dataclasses.asdict(spec)}
-    cell_spec = dataclasses.replace(spec, padding=padding)
-    cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(cell_spec)} for c in configs]
+    cell_specs = [dataclasses.replace(spec, padding=padding, step_budget=b) for b in budgets]
+    cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(s)} for c, s in zip(configs, cell_specs)]
     job = Job(trainer, settings, lambda chunk, wall: dict(format=RUN_FORMAT, **settings, chunk=chunk, wall_s=wall),
               map="grid", method="grid",
               loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings),
@@ -69,7 +75,7 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
                               None)
         if summary.get("interrupted"):
             return None
-    return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_spec)
+    return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_specs[c])
             for c in range(len(cells))]
 
 

@@ -33,7 +33,7 @@ from ldsc_jax.runs.health import FrozenSeeds
 from ldsc_jax.runs.lock import LOCK_NAME, RunLock
 from ldsc_jax.runs.loggers import RunLoggers, check_loggers, forget
 from ldsc_jax.runs.restore import has_checkpoint, init_from, read_init_from
-from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.sharding import is_primary_process, to_host
 from ldsc_jax.train import make_train
 
@@ -109,10 +109,11 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     devices share the seeds (None: all; not part of the run, so a run resumes on any
     count). `on_start` is called once the run holds its folder and its state, before the
     first compile. `stop_after_chunks` simulates an interruption (for tests)."""
-    config = with_schedule_budget(config, spec)
+    spec = spec.planned(config)
     if is_primary_process():
         check_loggers(spec.loggers)
-    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices, padding=spec.padding)
+    trainer = make_train(config, spec.seeds, spec.chunk_steps, devices=devices, padding=spec.padding,
+                         run_steps=spec.step_budget)
     resuming = resume and has_checkpoint(out / "checkpoints")
     # Before the lock or any write: a checkpoint that cannot be read or whose options do not fit
     # leaves nothing behind.

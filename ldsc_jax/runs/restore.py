@@ -115,8 +115,14 @@ def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:
         meta = ckpt.restore_meta(step)
     finally:
         ckpt.close()
-    config = read_run_config(meta, str(checkpoint_dir(path)))
-    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"], padding=meta["run"].get("padding")), meta
+    return trainer_of(meta, str(checkpoint_dir(path))), meta
+
+
+def trainer_of(meta: dict, where: str) -> Trainer:
+    """The trainer of the run whose checkpoint meta is `meta` (read from `where`)."""
+    run = meta["run"]
+    return make_train(read_run_config(meta, where), run["seeds"], run["chunk_steps"], padding=run.get("padding"),
+                      run_steps=run.get("step_budget"))
 
 
 def restore_state(trainer: Trainer, path: Path, step: int | None = None):
@@ -142,8 +148,7 @@ def load(path: Path, step: int | None = None):
         for candidate in sorted(ckpt.all_steps(), reverse=True):
             try:
                 meta = ckpt.restore_meta(candidate)
-                trainer = make_train(read_run_config(meta, str(checkpoint_dir(path))), meta["run"]["seeds"],
-                                     meta["run"]["chunk_steps"], padding=meta["run"].get("padding"))
+                trainer = trainer_of(meta, str(checkpoint_dir(path)))
                 state, meta = ckpt.restore(trainer.abstract_state(), candidate)
             except FormatError:
                 raise

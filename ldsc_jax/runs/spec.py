@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 from ldsc_jax.agents.config import ExperimentConfig
-from ldsc_jax.agents.methods import get_method
 
 EXIT_BAD_INPUT = 2   # the exit code of every command-line script for a user error
 
@@ -32,6 +31,7 @@ class RunSpec:
     init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
     loggers: tuple[str, ...] = ()  # mirrors of the JSONL logs: "tensorboard", "wandb" (ldsc_jax.runs.loggers)
     padding: dict | None = None   # a sweep grid's cell: the padding its agent was built with (GridPadding as a dict)
+    step_budget: int | None = None  # env steps per seed the run is planned for, fixed when it starts (`planned`)
 
     def __post_init__(self):
         object.__setattr__(self, "loggers", tuple(self.loggers))   # a list when read from config.json
@@ -40,6 +40,14 @@ class RunSpec:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise BadInput(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+
+    def planned(self, config: ExperimentConfig) -> "RunSpec":
+        """This spec with `step_budget` set for a run of `config`: `episodes` x its episode length,
+        at most `max_steps`. Once set it stays, so a resume that raises the budget keeps the
+        exploration schedules the run started with."""
+        if self.step_budget is not None:
+            return self
+        return dataclasses.replace(self, step_budget=min(self.episodes * episode_steps(config), self.max_steps))
 
 
 # The counts of a run; each must be a positive integer.
@@ -53,12 +61,7 @@ def check_logger_names(names) -> None:
             raise BadInput(f"--logger {name}: unknown logger; choose from {', '.join(LOGGERS)}")
 
 
-def with_schedule_budget(config: ExperimentConfig, spec: RunSpec) -> ExperimentConfig:
-    """`config` with its exploration schedules stretched to the run's step budget (episodes x
-    the time limit, at most max_steps), unless it names `schedule_steps` itself."""
+def episode_steps(config: ExperimentConfig) -> int:
+    """The env steps of one episode of `config`: its `time_limit`, else its map's."""
     import envs_mjx
-    if config.agent.schedule_steps is not None or not get_method(config.method).skill_chaining:
-        return config
-    time_limit = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics).time_limit
-    budget = min(spec.episodes * time_limit, spec.max_steps)
-    return dataclasses.replace(config, agent=dataclasses.replace(config.agent, schedule_steps=budget))
+    return config.time_limit if config.time_limit is not None else envs_mjx.load_spec(config.map).time_limit

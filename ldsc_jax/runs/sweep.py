@@ -38,7 +38,7 @@ from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
-from ldsc_jax.runs.spec import COUNTS, BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import COUNTS, BadInput, RunSpec
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.stats import (BOOTSTRAP_REPS, bootstrap_band, improvement_interval, probability_of_improvement,
@@ -252,11 +252,11 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
     for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
         if init_from or not get_method(method).skill_chaining:
             continue
-        spec = run_spec(sweep, map_name)
-        config = with_schedule_budget(run_config(sweep, map_name, method), spec)
+        spec, config = run_spec(sweep, map_name), run_config(sweep, map_name, method)
+        schedule = config.agent.schedule_length(spec.planned(config).step_budget)
         tasks = len(load_map_tree(envs_mjx.load_spec(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
-        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), dataclasses.asdict(config.physics),
-                          tasks], sort_keys=True, default=str)
+        key = json.dumps([dataclasses.asdict(spec), dataclasses.asdict(config.agent), schedule,
+                          dataclasses.asdict(config.physics), tasks], sort_keys=True, default=str)
         groups.setdefault(key, []).append(i)
     return list(groups.values())
 

@@ -8,20 +8,20 @@ import math
 
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig
-from ldsc_jax.tree import load_env_tree
+from ldsc_jax.tree import load_map_tree
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.runs.spec import BadInput
 
 
 def validate_config(config: ExperimentConfig) -> None:
-    """Check every setting against its declared range and load the map (and the tree of a
-    method that reads one) now, so bad input fails before any compile or write (BadInput, or
-    LayoutError/TreeError: ValueErrors naming the file and field)."""
+    """Check every setting against its declared range and read the map's layout (and the tree of
+    a method that reads one) now, so bad input fails before any compile or write (BadInput, or
+    LayoutError/TreeError: ValueErrors naming the file and field). The run builds the env."""
     get_method(config.method)
     check_ranges(config)
-    env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics)
+    spec = envs_mjx.load_spec(config.map)
     if get_method(config.method).uses_tree:
-        load_env_tree(env, config.tree)
+        load_map_tree(spec, config.tree)
 
 
 def check_ranges(config, prefix: str = "") -> None:
