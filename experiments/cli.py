@@ -11,6 +11,23 @@ from typing import Any, Callable
 
 from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, Interrupted, RunDied, RunWriteError, interrupted_line,
                            resolve_devices)
+from ldsc_jax.runs.spec import option_flag, run_options
+
+
+def add_run_options(p: argparse.ArgumentParser, defaults: bool = True, help: dict[str, str] | None = None) -> None:
+    """RunSpec's options (`runs.run_options`), each under its field's name: with `defaults`, at
+    RunSpec's defaults (named in the help); without, None where not given (a sweep's preset
+    decides). `help`: other texts for some fields."""
+    for field in run_options():
+        text, meta = (help or {}).get(field.name, field.metadata["help"]), field.metadata
+        if field.name == "loggers":
+            p.add_argument(option_flag(field.name), action="append", dest=field.name, metavar=meta["metavar"],
+                           default=[] if defaults else None, help=text)
+            continue
+        shown = f" (default {field.default:_})".replace("_", ",") if defaults and isinstance(field.default, int) else ""
+        p.add_argument(option_flag(field.name), dest=field.name, metavar=meta["metavar"] or "N",
+                       type=int if isinstance(field.default, int) else str,
+                       default=field.default if defaults else None, help=text + shown)
 
 
 def add_device_args(p: argparse.ArgumentParser) -> None:

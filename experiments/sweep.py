@@ -18,17 +18,16 @@ seeds, one panel per map, one line per method).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
+from experiments.cli import add_device_args, add_run_options, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
-from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, sweep_from_dict, sweep_run,
-                                 validate)
+from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, is_fresh
+from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, sweep_fields, sweep_from_dict,
+                                 sweep_run, sweep_to_dict, validate)
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -43,26 +42,19 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
                    help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I grid, GPU) or paper-cpu "
                         "(Table I on a 2-core CPU: [64, 64] DDPG networks, seeds 2026-2033, many hours); default quick")
-    p.add_argument("--config", metavar="FILE", help="JSON file with SweepConfig fields (applied after the preset)")
+    p.add_argument("--config", metavar="FILE", help="JSON file with fields of a sweep.json (applied after the preset)")
     p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")
     p.add_argument("--methods", type=_csv, help=f"comma-separated methods from {', '.join(METHODS)}")
-    p.add_argument("--seeds", type=int, help="seeds per run, vmapped in one process")
-    p.add_argument("--episodes", type=int, help="training episodes per seed")
-    p.add_argument("--max-steps", type=int, help="env steps per seed at most")
-    p.add_argument("--chunk-steps", type=int, help="env steps per compiled chunk")
-    p.add_argument("--eval-every", type=int, help="chunks between greedy evaluations")
-    p.add_argument("--eval-episodes", type=int, help="greedy episodes per seed per evaluation")
-    p.add_argument("--checkpoint-every", type=int, help="chunks between checkpoints")
-    p.add_argument("--seed", type=int, dest="base_seed", help="base random seed")
+    add_run_options(p, defaults=False, help={
+        "seeds": "seeds per run, vmapped in one process",
+        "init_from": "also run each ldsc/dsc/ddpg cell from this run's options (METHOD+transfer), on the same seeds, "
+                     "to compare transfer with training from scratch",
+        "loggers": "also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
+                   "methods side by side) or Weights & Biases; repeatable; kept on --resume"})
     p.add_argument("--tree", help="subgoal-tree JSON or shipped tree name for LDSC (with a single map)")
-    p.add_argument("--init-from", metavar="RUN", help="also run each ldsc/dsc/ddpg cell from this run's options "
-                   "(METHOD+transfer), on the same seeds, to compare transfer with training from scratch")
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
-    p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=None,
-                   help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
-                        "methods side by side) or Weights & Biases; repeatable; kept on --resume")
     grid = p.add_mutually_exclusive_group()
     grid.add_argument("--grid", dest="grid", action="store_const", const=True, default=None,
                       help="train the ldsc, dsc and ddpg runs of equal settings as one compiled program (OUT/grid); "
@@ -83,8 +75,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
         raise BadInput(f"--jobs must be a positive integer, got {args.jobs}")
     devices = device_args(args)
     out = Path(args.out or f"runs/sweep-{args.preset}")
-    given = {k: v for k, v in vars(args).items()
-             if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
+    given = {k: v for k, v in vars(args).items() if k in sweep_fields() and v is not None}
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
@@ -99,16 +90,14 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             data = json.loads(Path(args.config).read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise BadInput(f"{args.config}: cannot read the sweep config: {err}") from None
-        names = {f.name for f in dataclasses.fields(SweepConfig)}
+        names = sweep_fields()
         if not isinstance(data, dict) or set(data) - names:
             extra = sorted(set(data) - names) if isinstance(data, dict) else ["(not an object)"]
             raise BadInput(f"{args.config}: unknown field {extra[0]!r}; fields are {', '.join(sorted(names))}")
-        sweep = sweep_from_dict({**dataclasses.asdict(sweep), **data})
+        sweep = sweep_from_dict({**sweep_to_dict(sweep), **data})
     if args.set is not None:
         given["overrides"] = (*sweep.overrides, *args.set)
-    if args.loggers is not None:
-        given["loggers"] = tuple(dict.fromkeys(args.loggers))
-    return dataclasses.replace(sweep, **given), out, False, not args.no_progress, devices, args.jobs
+    return sweep_from_dict({**sweep_to_dict(sweep), **given}), out, False, not args.no_progress, devices, args.jobs
 
 
 def main(argv: Sequence[str] | None = None) -> int:

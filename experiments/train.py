@@ -16,11 +16,12 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
+from experiments.cli import add_device_args, add_run_options, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import (EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, check_checkpoint, is_fresh, resume_settings,
-                           run, validate_config)
+from ldsc_jax.runs import (EXIT_BAD_INPUT, BadInput, RunSpec, check_checkpoint, is_fresh, resume_settings, run,
+                           validate_config)
+from ldsc_jax.runs.spec import run_options
 
 
 def parser() -> argparse.ArgumentParser:
@@ -29,34 +30,19 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="ldsc", help=f"{', '.join(METHODS)} (default ldsc)")
     p.add_argument("--map", default="point_maze", help="map name or layout file (default point_maze)")
     p.add_argument("--tree", default=None, help="subgoal-tree JSON (default: the map's shipped tree)")
-    p.add_argument("--seeds", type=int, default=4, help="seeds, vmapped in one process (default 4)")
-    p.add_argument("--episodes", type=int, default=50, help="episodes per seed (default 50)")
-    p.add_argument("--max-steps", type=int, default=2_000_000, help="env steps per seed at most")
-    p.add_argument("--chunk-steps", type=int, default=1000, help="env steps per compiled chunk (default 1000)")
-    p.add_argument("--eval-every", type=int, default=10, help="chunks between greedy evaluations")
-    p.add_argument("--eval-episodes", type=int, default=5, help="greedy episodes per seed per evaluation")
-    p.add_argument("--checkpoint-every", type=int, default=5, help="chunks between checkpoints")
-    p.add_argument("--seed", type=int, default=0, help="base random seed")
+    add_run_options(p)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field (agent fields need no agent. prefix), e.g. --set gestation=3 --set ddpg.actor_lr=3e-4")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out, with the "
                    "run's settings (others given again are refused; a larger --episodes or --max-steps extends it)")
-    p.add_argument("--init-from", metavar="RUN", help="start with the options (learners, classifiers, values) "
-                   "of a previous run's checkpoint (its --out directory)")
-    p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=[],
-                   help="also log to TensorBoard (event files in OUT/tensorboard/) or Weights & Biases (OUT/wandb/; "
-                        "WANDB_MODE=offline works without a network); repeatable; a resumed run keeps its loggers")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_device_args(p)
     return p
 
 
 # The options of a run's settings, as `resume_settings` names them (the rest say how to run it).
-SETTINGS = {"method": "method", "map": "map", "tree": "tree", "seeds": "seeds", "episodes": "episodes",
-            "max_steps": "max_steps", "chunk_steps": "chunk_steps", "eval_every": "eval_every",
-            "eval_episodes": "eval_episodes", "checkpoint_every": "checkpoint_every", "seed": "base_seed",
-            "init_from": "init_from", "loggers": "loggers"}
+SETTINGS = ("method", "map", "tree", *(f.name for f in run_options()))
 
 
 def given(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -76,7 +62,7 @@ def run_settings(args: argparse.Namespace, explicit: argparse.Namespace | None =
         if not (out / "config.json").exists():
             raise BadInput(f"{out}: nothing to resume (no config.json); start a run without --resume")
         named = vars(explicit) if explicit is not None else {}
-        config, spec, notes = resume_settings(out, {SETTINGS[k]: v for k, v in named.items() if k in SETTINGS},
+        config, spec, notes = resume_settings(out, {k: v for k, v in named.items() if k in SETTINGS},
                                               named.get("set", ()))
         for note in notes:
             print(note, file=sys.stderr)
@@ -85,10 +71,7 @@ def run_settings(args: argparse.Namespace, explicit: argparse.Namespace | None =
         raise BadInput(f"{out}: the output directory is not empty; pass --resume to continue "
                        "that run or choose another --out")
     config = apply_overrides(ExperimentConfig(method=args.method, map=args.map, tree=args.tree), args.set)
-    spec = RunSpec(seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
-                   chunk_steps=args.chunk_steps, eval_every=args.eval_every,
-                   eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                   base_seed=args.seed, init_from=args.init_from, loggers=tuple(dict.fromkeys(args.loggers)))
+    spec = RunSpec(**{f.name: getattr(args, f.name) for f in run_options()})
     validate_config(config)
     if spec.init_from:
         check_checkpoint(Path(spec.init_from), "--init-from")

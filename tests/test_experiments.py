@@ -24,7 +24,7 @@ def tiny_sweep(**kw):
                 chunk_steps=100, eval_every=2, eval_episodes=1, checkpoint_every=1,
                 tree=str(DATA / "tiny_room_tree.json"), overrides=SMALL)
     base.update(kw)
-    return sweep_lib.SweepConfig(**base)
+    return sweep_lib.sweep_from_dict({**sweep_lib.sweep_to_dict(sweep_lib.SweepConfig()), **base})
 
 
 @pytest.fixture(scope="module")
@@ -133,8 +133,8 @@ def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, m
 def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
     paper, cpu = sweep_lib.PRESETS["paper"], sweep_lib.PRESETS["paper-cpu"]
     assert cpu.maps == paper.maps and set(cpu.methods) == set(paper.methods) == {"ldsc", "dsc", "ddpg", "option_critic"}
-    assert (cpu.seeds, cpu.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
-    assert (cpu.eval_episodes, cpu.base_seed, cpu.grid) == (10, 2026, False)
+    assert (cpu.run.seeds, cpu.run.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
+    assert (cpu.run.eval_episodes, cpu.run.base_seed, cpu.grid) == (10, 2026, False)
     assert cpu.overrides == ("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]", "option_critic.critic_hidden=[64,64]")
     config = sweep_lib.run_config(cpu, "point_maze", "ldsc")
     assert tuple(config.agent.ddpg.hidden) == (64, 64) and config.agent.replay_capacity == ExperimentConfig().agent.replay_capacity
@@ -237,7 +237,7 @@ def sweep_args(sweep, out, grid=("--no-grid", "--jobs", "2")) -> list[str]:
     args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
             *grid, "--no-progress", "--out", str(out)]
     for name in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"):
-        args += [f"--{name.replace('_', '-')}", str(getattr(sweep, name))]
+        args += [f"--{name.replace('_', '-')}", str(getattr(sweep.run, name))]
     return args + [a for o in sweep.overrides for a in ("--set", o)]
 
 
@@ -435,12 +435,12 @@ def test_config_file_and_overrides_resolve(tmp_path):
     cfg = tmp_path / "sweep.json"
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
     sweep, out, resume, _, devices, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
-    assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
+    assert (sweep.run.seeds, sweep.methods, sweep.run.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
     # --set adds to the preset's overrides (the quick preset's small networks stay).
     quick = sweep_mod.parse_args(["--set", "gestation=4", "--out", str(tmp_path / "q")])[0]
     assert quick.overrides == (*sweep_lib.PRESETS["quick"].overrides, "gestation=4")
     paper = sweep_lib.PRESETS["paper"]
-    assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
+    assert paper.run.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
     config = config_io.apply_overrides(sweep_lib.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
     assert config.agent.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
     assert config_io.config_from_dict(config_io.config_to_dict(config)) == config

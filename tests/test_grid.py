@@ -189,7 +189,7 @@ def test_sweeps_group_the_ldsc_family_into_grid_programs():
     # Tunnel's 700 episodes stretch its schedules differently: its own program; Option-Critic none.
     assert [sorted({cells[i][0] for i in g}) for g in groups] == [["e_maze", "four_rooms", "point_maze"], ["tunnel"]]
     assert all(cells[i][1] != "option_critic" for g in groups for i in g) and sum(map(len, groups)) == 12
-    saved = {k: v for k, v in dataclasses.asdict(quick).items() if k != "grid"}    # a sweep.json of an older version
+    saved = {k: v for k, v in sweep_lib.sweep_to_dict(quick).items() if k != "grid"}   # a sweep.json of an older version
     assert sweep_lib.sweep_from_dict(saved).grid is False
 
 

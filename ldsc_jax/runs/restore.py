@@ -12,7 +12,7 @@ from typing import Any, Callable, Sequence, TypeVar
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, damaged_message,
                                  read_run_config, short_reason)
-from ldsc_jax.runs.spec import BadInput, RunSpec
+from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag
 from ldsc_jax.train import Trainer, make_train
 from ldsc_jax.transfer import TransferError, check_transfer, graft_options
 
@@ -76,7 +76,7 @@ def resume_settings(out: Path, given: dict[str, Any], overrides: Sequence[str] =
         value = tuple(value) if isinstance(saved, tuple) else value
         if value == saved:
             continue
-        flag = "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
+        flag = option_flag(name)
         if name in EXTENDABLE and value > saved:
             extended[name] = value
             notes.append(f"{out}: {flag} {value}: the run goes on from its last checkpoint to the larger budget "
@@ -90,7 +90,7 @@ def resume_settings(out: Path, given: dict[str, Any], overrides: Sequence[str] =
     if refused:
         raise BadInput(f"{out}: a resumed run keeps the settings it started with, but got {'; '.join(refused)}; "
                        "start a new run in another --out for other settings (a resume may only raise "
-                       f"{' and '.join('--' + n.replace('_', '-') for n in EXTENDABLE)})")
+                       f"{' and '.join(option_flag(n) for n in EXTENDABLE)})")
     return config, dataclasses.replace(spec, **extended), notes
 
 

@@ -16,30 +16,43 @@ class BadInput(Exception):
     """A user error: printed as one line, exit code 2, before anything is written."""
 
 
+def _option(default, help: str, flag: str | None = None, metavar: str | None = None):
+    """A RunSpec field that is a command-line option of train and sweep: its default and help
+    (`run_options`); `flag` where it is not the field's name with dashes."""
+    return dataclasses.field(default=default, metadata=dict(help=help, flag=flag, metavar=metavar))
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """What one training run does besides the agent's config."""
+    """What one training run does besides the agent's config. Each field with a help text is a
+    command-line option of `experiments.train` and `experiments.sweep` (`run_options`); the
+    others are set by the run itself."""
 
-    seeds: int = 4
-    episodes: int = 50            # stop once every seed has finished this many episodes
-    max_steps: int = 2_000_000    # ... or after this many env steps per seed
-    chunk_steps: int = 1000
-    eval_every: int = 10          # chunks between greedy evaluations
-    eval_episodes: int = 5        # greedy episodes per seed in each evaluation
-    checkpoint_every: int = 5     # chunks between checkpoints
-    base_seed: int = 0
-    init_from: str | None = None  # a previous run (or its checkpoints/) whose options this run starts with
-    loggers: tuple[str, ...] = ()  # mirrors of the JSONL logs: "tensorboard", "wandb" (ldsc_jax.runs.loggers)
+    seeds: int = _option(4, "seeds, vmapped in one process")
+    episodes: int = _option(50, "training episodes per seed; a run stops once its slowest seed has them")
+    max_steps: int = _option(2_000_000, "env steps per seed at most")
+    chunk_steps: int = _option(1000, "env steps per compiled chunk")
+    eval_every: int = _option(10, "chunks between greedy evaluations (and one at the end)")
+    eval_episodes: int = _option(5, "greedy episodes per seed and task in each evaluation")
+    checkpoint_every: int = _option(5, "chunks between checkpoints (and one at the end)")
+    base_seed: int = _option(0, "base random seed", flag="--seed")
+    init_from: str | None = _option(None, "start with the options (learners, classifiers, values) of a previous "
+                                    "run's checkpoint (its --out directory)", metavar="RUN")
+    loggers: tuple[str, ...] = _option((), "also log to TensorBoard (event files in OUT/tensorboard/) or Weights & "
+                                       "Biases (OUT/wandb/; WANDB_MODE=offline works without a network); repeatable; kept on "
+                                       "--resume",
+                                       flag="--logger", metavar="{" + ",".join(LOGGERS) + "}")
     padding: dict | None = None   # a sweep grid's cell: the padding its agent was built with (GridPadding as a dict)
     step_budget: int | None = None  # env steps per seed the run is planned for, fixed when it starts (`planned`)
 
     def __post_init__(self):
-        object.__setattr__(self, "loggers", tuple(self.loggers))   # a list when read from config.json
+        # A list when read from config.json or given as repeated options (a name given twice counts once).
+        object.__setattr__(self, "loggers", tuple(dict.fromkeys(self.loggers)))
         check_logger_names(self.loggers)
         for name in COUNTS:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise BadInput(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+                raise BadInput(f"{option_flag(name)} must be a positive integer, got {value!r}")
 
     def planned(self, config: ExperimentConfig) -> "RunSpec":
         """This spec with `step_budget` set for a run of `config`: `episodes` x its episode length,
@@ -52,6 +65,17 @@ class RunSpec:
 
 # The counts of a run; each must be a positive integer.
 COUNTS = ("seeds", "episodes", "max_steps", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every")
+
+
+def run_options() -> list[dataclasses.Field]:
+    """The fields of RunSpec that are command-line options, in their order."""
+    return [f for f in dataclasses.fields(RunSpec) if "help" in f.metadata]
+
+
+def option_flag(name: str) -> str:
+    """The command-line flag of a RunSpec field (or of another setting: its name with dashes)."""
+    field = {f.name: f for f in run_options()}.get(name)
+    return (field and field.metadata["flag"]) or f"--{name.replace('_', '-')}"
 
 
 def check_logger_names(names) -> None:

@@ -38,7 +38,7 @@ from ldsc_jax.runs.logs import read_rows, write_atomic
 from ldsc_jax.runs.grid import Cell, run_grid
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
-from ldsc_jax.runs.spec import COUNTS, BadInput, RunSpec
+from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag, run_options
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
 from ldsc_jax.stats import (BOOTSTRAP_REPS, bootstrap_band, improvement_interval, probability_of_improvement,
@@ -57,47 +57,75 @@ PAPER = {  # Table I of the paper: success rate %, time
 }
 
 
+# The quick CPU sweep's runs (about 5 minutes on 2 cores, the two runs side by side).
+QUICK_RUN = RunSpec(seeds=5, episodes=200, chunk_steps=500, eval_every=20, eval_episodes=10, checkpoint_every=10)
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-    """The grid and the per-run settings; every field is a command-line option."""
+    """The sweep's runs and the settings they share; every field, and each option of `run`, is a
+    command-line option. sweep.json keeps it as one flat object (`sweep_to_dict`)."""
 
-    # Defaults: the quick CPU sweep (about 5 minutes on 2 cores, the two runs side by side).
+    # Defaults: the quick CPU sweep.
     maps: tuple[str, ...] = ("far_key",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
-    seeds: int = 5                       # per run, vmapped
-    episodes: int = 200                  # per seed; a run ends when its slowest seed has them
-    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
-    max_steps: int = 2_000_000           # env steps per seed at most
-    chunk_steps: int = 500               # env steps per compiled chunk
-    eval_every: int = 20                 # chunks between greedy evaluations (and one at the end)
-    eval_episodes: int = 10              # greedy episodes per seed and task per evaluation
-    checkpoint_every: int = 10           # chunks between checkpoints (and one at the end)
-    base_seed: int = 0
+    run: RunSpec = QUICK_RUN             # every run's settings; `run.init_from`: each ldsc/dsc/ddpg run also
+                                         # runs from that checkpoint's options (METHOD+transfer)
+    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `run.episodes`, e.g. tunnel 700
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
-    init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
-    loggers: tuple[str, ...] = ()        # every run also logs to these: "tensorboard", "wandb"
     grid: bool | None = None             # the ldsc/dsc/ddpg runs of equal settings as one compiled program
                                          # (runs.grid; OUT/grid) instead of one program (and process) per run;
                                          # None: decided at the start (see `resolve_grid`), then kept
 
 
+PAPER_MAPS = ("point_maze", "four_rooms", "e_maze", "tunnel")
 PRESETS = {
     "quick": SweepConfig(),
-    "paper": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
-                         methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
-                         episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
-                         checkpoint_every=10, overrides=()),
+    "paper": SweepConfig(maps=PAPER_MAPS, methods=("dsc", "ddpg", "option_critic", "ldsc"),
+                         run=dataclasses.replace(QUICK_RUN, seeds=8, episodes=500, chunk_steps=1000, eval_every=25,
+                                                 checkpoint_every=10),
+                         episodes_per_map=(("tunnel", 700),), overrides=()),
     # The paper's grid as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
     # Point Maze evidence's [64, 64] DDPG networks and evaluation cadence, seeds never used for tuning,
     # every run its own process (two at once, one pinned to each core).
-    "paper-cpu": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
-                             methods=("ldsc", "dsc", "ddpg", "option_critic"), seeds=8, episodes=500,
-                             episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=50,
-                             eval_episodes=10, checkpoint_every=5, base_seed=2026,
+    "paper-cpu": SweepConfig(maps=PAPER_MAPS, methods=("ldsc", "dsc", "ddpg", "option_critic"),
+                             run=dataclasses.replace(QUICK_RUN, seeds=8, episodes=500, chunk_steps=1000,
+                                                     eval_every=50, eval_episodes=10, checkpoint_every=5,
+                                                     base_seed=2026),
+                             episodes_per_map=(("tunnel", 700),),
                              overrides=("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]",
                                         "option_critic.critic_hidden=[64,64]"), grid=False),
 }
+
+
+def sweep_to_dict(sweep: SweepConfig) -> dict[str, Any]:
+    """`sweep` as one flat object, as sweep.json and `--config` files hold it: its own fields and,
+    in place of `run`, the run's options."""
+    own = {f.name: getattr(sweep, f.name) for f in dataclasses.fields(sweep) if f.name != "run"}
+    run = {f.name: getattr(sweep.run, f.name) for f in run_options()}
+    return {"maps": own.pop("maps"), "methods": own.pop("methods"), **run, **own}
+
+
+def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
+    """The SweepConfig of a flat object (`sweep_to_dict`, as sweep.json keeps it); fields it lacks
+    take the defaults, but for `grid`: False (sweeps written before the grid program ran one
+    program per run). TypeError for a field that is neither the sweep's nor a run option."""
+    data = dict(data)
+    names = {f.name for f in run_options()}
+    run = dataclasses.replace(QUICK_RUN, **{k: data.pop(k) for k in list(data) if k in names})
+    data.setdefault("grid", False)
+    for key in ("maps", "methods", "overrides"):
+        if key in data:
+            data[key] = tuple(data[key])
+    if "episodes_per_map" in data:
+        data["episodes_per_map"] = tuple((m, int(n)) for m, n in data["episodes_per_map"])
+    return SweepConfig(**data, run=run)
+
+
+def sweep_fields() -> set[str]:
+    """The names of a flat sweep object's fields (`sweep_to_dict`)."""
+    return set(sweep_to_dict(SweepConfig()))
 
 
 def run_config(sweep: SweepConfig, map_name: str, method: str):
@@ -107,11 +135,9 @@ def run_config(sweep: SweepConfig, map_name: str, method: str):
 
 
 def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:
-    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
-    return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
-                   eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
-                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from,
-                   loggers=sweep.loggers)
+    """The settings of a run of `map_name`: the sweep's, with the map's episodes and `init_from`."""
+    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.run.episodes)
+    return dataclasses.replace(sweep.run, episodes=episodes, init_from=init_from)
 
 
 def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
@@ -121,8 +147,8 @@ def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
     for map_name in sweep.maps:
         for method in sweep.methods:
             cells.append((map_name, method, method, None))
-            if sweep.init_from and get_method(method).transferable:
-                cells.append((map_name, method, f"{method}+transfer", sweep.init_from))
+            if sweep.run.init_from and get_method(method).transferable:
+                cells.append((map_name, method, f"{method}+transfer", sweep.run.init_from))
     return cells
 
 
@@ -135,28 +161,26 @@ def validate(sweep: SweepConfig) -> None:
             get_method(method)
         except ValueError as err:
             raise BadInput(str(err)) from None
-    for field in COUNTS:
-        if getattr(sweep, field) < 1:
-            raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
-    check_loggers(sweep.loggers)
+    check_loggers(sweep.run.loggers)
     if sweep.tree and len(sweep.maps) > 1:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
-    if sweep.init_from:
-        check_checkpoint(Path(sweep.init_from), "--init-from")
+    if sweep.run.init_from:
+        check_checkpoint(Path(sweep.run.init_from), "--init-from")
     for map_name, method, _, init_from in grid(sweep):
         config = run_config(sweep, map_name, method)
         validate_config(config)
+        run_spec(sweep, map_name, init_from)          # the map's episodes are a count of the run too
         if init_from:
-            check_init_from(make_train(config, sweep.seeds), Path(init_from))
+            check_init_from(make_train(config, sweep.run.seeds), Path(init_from))
 
 
 def check_resumed(sweep: SweepConfig, given: dict[str, Any], overrides=()) -> None:
     """BadInput naming every setting given again to the resumed `sweep` with another value
-    (`given`: SweepConfig fields; `overrides`: --set items): a resumed sweep keeps the settings
+    (`given`: fields of `sweep_to_dict`; `overrides`: --set items): a resumed sweep keeps the settings
     it started with."""
-    flag = lambda name: "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
-    differ = [f"{flag(k)} {v}" for k, v in given.items()
-              if (tuple(dict.fromkeys(v)) if isinstance(v, list) else v) != getattr(sweep, k)]
+    saved = sweep_to_dict(sweep)
+    differ = [f"{option_flag(k)} {v}" for k, v in given.items()
+              if (tuple(dict.fromkeys(v)) if isinstance(v, list) else v) != saved[k]]
     differ += [f"--set {o}" for o in overrides if o not in sweep.overrides]
     if differ:
         raise BadInput(f"a resumed sweep keeps the settings it started with (its sweep.json), but got "
@@ -314,7 +338,7 @@ def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
 def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dict[str, Any]]:
     sweep = resolve_grid(sweep, jobs)
     if not resume and is_primary_process():
-        write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
+        write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **sweep_to_dict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
     cells = grid(sweep)
     in_grid = set()
@@ -546,13 +570,14 @@ def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None
 def settings_lines(sweep: SweepConfig) -> list[str]:
     """The results file's header: what every run of the sweep shares."""
     per_map = ", ".join(f"{Path(m).stem} {n}" for m, n in sweep.episodes_per_map)
-    budget = f"{sweep.episodes} training episodes per seed" + (f" ({per_map})" if per_map else "")
-    seeds = f"seeds {sweep.base_seed}-{sweep.base_seed + sweep.seeds - 1}" if sweep.seeds > 1 else f"seed {sweep.base_seed}"
+    run = sweep.run
+    budget = f"{run.episodes} training episodes per seed" + (f" ({per_map})" if per_map else "")
+    seeds = f"seeds {run.base_seed}-{run.base_seed + run.seeds - 1}" if run.seeds > 1 else f"seed {run.base_seed}"
     overrides = ", ".join(f"`{o}`" for o in sweep.overrides) or "none (the defaults as they ship)"
-    return [f"Settings: {sweep.seeds} seeds per run ({seeds}, vmapped); budget {budget}: a run stops once its "
-            f"slowest seed has finished them, or after {sweep.max_steps:,} env steps per seed; {sweep.chunk_steps} "
-            f"env steps per chunk, a greedy evaluation of {sweep.eval_episodes} episodes per seed every "
-            f"{sweep.eval_every} chunks and at the end. Settings changed from the defaults: {overrides}."]
+    return [f"Settings: {run.seeds} seeds per run ({seeds}, vmapped); budget {budget}: a run stops once its "
+            f"slowest seed has finished them, or after {run.max_steps:,} env steps per seed; {run.chunk_steps} "
+            f"env steps per chunk, a greedy evaluation of {run.eval_episodes} episodes per seed every "
+            f"{run.eval_every} chunks and at the end. Settings changed from the defaults: {overrides}."]
 
 
 def improvement_table(runs: list[dict[str, Any]]) -> list[str]:
@@ -644,14 +669,3 @@ def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
-    """The SweepConfig of `dataclasses.asdict(sweep)` (as sweep.json keeps it)."""
-    data = dict(data)
-    for key in ("maps", "methods", "overrides"):
-        data[key] = tuple(data[key])
-    data["loggers"] = tuple(data.get("loggers", ()))
-    data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
-    data.setdefault("grid", False)    # sweeps written before the grid program ran one program per run
-    return SweepConfig(**data)
