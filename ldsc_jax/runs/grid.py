@@ -24,7 +24,7 @@ from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.checkpoint import RUN_FORMAT, Checkpoints, DamagedCheckpointError, run_meta
 from ldsc_jax.runs import logs
 from ldsc_jax.runs.loggers import RunLoggers, forget
-from ldsc_jax.runs.loop import Job, interrupt_signals, run_job
+from ldsc_jax.runs.loop import Job, RunContext, interrupt_signals, run_job
 from ldsc_jax.runs.restore import has_checkpoint
 from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.sharding import is_primary_process
@@ -71,8 +71,8 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
         out.mkdir(parents=True, exist_ok=True)
         resuming = resume and has_checkpoint(out / "checkpoints")
         with interrupt_signals() as signals:
-            summary = run_job(job, spec, out, resume, resuming, None, progress, stop_after_chunks, "grid", signals,
-                              None)
+            summary = run_job(job, spec, RunContext(out, signals, resume, resuming, progress=progress,
+                                                    stop_after_chunks=stop_after_chunks, desc="grid"))
         if summary.get("interrupted"):
             return None
     return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_specs[c])

@@ -120,15 +120,29 @@ def run(config: ExperimentConfig, spec: RunSpec, out: Path, resume: bool = False
     source = read_init_from(trainer, Path(spec.init_from)) if spec.init_from and not resuming else None
     lock = RunLock(out) if is_primary_process() else contextlib.nullcontext()
     with lock, interrupt_signals() as signals:
-        return run_job(Job.of_run(trainer, config, spec), spec, out, resume, resuming, source, progress,
-                       stop_after_chunks, desc, signals, on_start)
+        return run_job(Job.of_run(trainer, config, spec), spec,
+                       RunContext(out, signals, resume, resuming, source, progress, stop_after_chunks, desc, on_start))
 
 
-def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, source, progress: bool,
-            stop_after_chunks: int | None, desc: str | None, signals, on_start) -> dict[str, Any]:
-    """Train `job` into `out` (holding its lock, under `interrupt_signals`): the loop of `run`;
-    `source`: the (trainer, state) whose options a new run starts with (`read_init_from`), or None."""
-    if resume and not resuming and is_primary_process():
+@dataclasses.dataclass(frozen=True)
+class RunContext:
+    """How the loop trains a job into its folder (besides the job and its settings)."""
+
+    out: Path
+    signals: "_Signals"               # of `interrupt_signals`, which the caller holds
+    resume: bool = False              # asked to resume
+    resuming: bool = False            # ... and `out` holds a checkpoint to resume from
+    source: Any = None                # the (trainer, state) whose options a new run starts with (`read_init_from`)
+    progress: bool = True             # a progress bar, else a line every 10 chunks
+    stop_after_chunks: int | None = None   # stop (as if interrupted) after this many chunks (for tests)
+    desc: str | None = None           # the run's name in progress lines (default: its folder's)
+    on_start: Callable[[], None] | None = None   # called once the run holds its state, before the first compile
+
+
+def run_job(job: Job, spec: RunSpec, ctx: RunContext) -> dict[str, Any]:
+    """Train `job` into `ctx.out` (holding its lock, under `interrupt_signals`): the loop of `run`."""
+    out = ctx.out
+    if ctx.resume and not ctx.resuming and is_primary_process():
         print(f"{out}: no checkpoint yet; starting the run over", file=sys.stderr)
         for name in LOG_FILES:
             (out / name).unlink(missing_ok=True)
@@ -136,57 +150,62 @@ def run_job(job: Job, spec: RunSpec, out: Path, resume: bool, resuming: bool, so
     settings = job.settings
     # The settings first, atomically: a folder with them can always resume; a resume that raised
     # the budget (restore.resume_settings) records it.
-    if is_primary_process() and (not resuming or _saved_spec(out) != spec):
+    if is_primary_process() and (not ctx.resuming or _saved_spec(out) != spec):
         _write(out / "config.json", json.dumps({"format": RUN_FORMAT, **settings}, indent=2))
     ckpt = Checkpoints(out / "checkpoints")
-    loggers = job.loggers(spec.loggers if is_primary_process() else (), out, settings, desc or out.name)
+    loggers = job.loggers(spec.loggers if is_primary_process() else (), out, settings, ctx.desc or out.name)
     try:
-        return _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after_chunks,
-                      desc, signals, on_start)
+        return _train(job, spec, ctx, ckpt, loggers)
     finally:
         loggers.close()
         ckpt.close()
 
 
-def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after_chunks, desc,
-           signals, on_start) -> dict[str, Any]:
-    trainer = job.trainer
-    chunk, wall, earlier_compile_s = 0, 0.0, 0.0
-    if resuming:
-        try:
-            check_format(_latest_format(ckpt), str(out / "checkpoints"))
-            # Onto this trainer's devices, whatever the count the checkpoint was saved from.
-            state, meta, step, skipped = ckpt.restore_intact(trainer.abstract_state())
-        except (FormatError, DamagedCheckpointError) as err:
-            raise BadInput(str(err)) from None
-        for bad, reason in skipped:
-            # Out of the way: orbax saves no step that is not newer than the newest it holds.
-            aside = ckpt.set_aside(bad) if is_primary_process() else None
-            print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); moved to {aside}; "
-                  f"resuming from checkpoint {step}", file=sys.stderr)
-        chunk, wall, earlier_compile_s = meta["chunk"], meta["wall_s"], meta.get("compile_s", 0.0)
-        for name in ("episodes.jsonl", "evals.jsonl"):
-            logs.cut_back(out / name, chunk)
-    else:
+def _start(job: Job, spec: RunSpec, ctx: RunContext, ckpt: Checkpoints) -> tuple[Any, dict, int, float, float]:
+    """(state, meta, chunk, wall seconds, compile seconds) to train on from: the newest intact
+    checkpoint's (its logs cut back to it), or a new state (with the options of `ctx.source`)."""
+    trainer, out = job.trainer, ctx.out
+    if not ctx.resuming:
         state = trainer.init(jax.random.PRNGKey(spec.base_seed))
-        if source is not None:
-            state, transfer = init_from(trainer, state, Path(spec.init_from), source)
+        if ctx.source is not None:
+            state, transfer = init_from(trainer, state, Path(spec.init_from), ctx.source)
             if is_primary_process():
                 _write(out / "transfer.json", json.dumps(dict(init_from=spec.init_from, **transfer), indent=2))
-    signals.last_checkpoint = chunk if resuming else None
-    frozen = FrozenSeeds(trainer, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if resuming else None,
-                         state)
-    if on_start is not None:
-        on_start()
-    loggers.open(chunk * spec.chunk_steps if resuming else None)
+        return state, {}, 0, 0.0, 0.0
+    try:
+        check_format(_latest_format(ckpt), str(out / "checkpoints"))
+        # Onto this trainer's devices, whatever the count the checkpoint was saved from.
+        state, meta, step, skipped = ckpt.restore_intact(trainer.abstract_state())
+    except (FormatError, DamagedCheckpointError) as err:
+        raise BadInput(str(err)) from None
+    for bad, reason in skipped:
+        # Out of the way: orbax saves no step that is not newer than the newest it holds.
+        aside = ckpt.set_aside(bad) if is_primary_process() else None
+        print(f"{out / 'checkpoints'}: checkpoint {bad} cannot be read ({reason}); moved to {aside}; "
+              f"resuming from checkpoint {step}", file=sys.stderr)
+    chunk = meta["chunk"]
+    for name in ("episodes.jsonl", "evals.jsonl"):
+        logs.cut_back(out / name, chunk)
+    return state, meta, chunk, meta["wall_s"], meta.get("compile_s", 0.0)
+
+
+def _train(job: Job, spec: RunSpec, ctx: RunContext, ckpt: Checkpoints, loggers) -> dict[str, Any]:
+    trainer, out, desc, signals = job.trainer, ctx.out, ctx.desc, ctx.signals
+    state, meta, chunk, wall, earlier_compile_s = _start(job, spec, ctx, ckpt)
+    signals.last_checkpoint = chunk if ctx.resuming else None
+    frozen = FrozenSeeds(trainer, {int(k): v for k, v in meta.get("frozen_seeds", {}).items()} if ctx.resuming
+                         else None, state)
+    if ctx.on_start is not None:
+        ctx.on_start()
+    loggers.open(chunk * spec.chunk_steps if ctx.resuming else None)
     compile_s = lambda: earlier_compile_s + trainer.compile_s      # every restart's compiles
     groups = np.zeros(trainer.n_seeds, int) if job.groups is None else np.asarray(job.groups)
     # The chunk at which each group reached its budget; its seeds then stay as they were.
-    finished = {int(g): c for g, c in meta.get("finished_groups", {}).items()} if resuming else {}
+    finished = {int(g): c for g, c in meta.get("finished_groups", {}).items()}
     grouped = lambda: {} if job.groups is None else {"finished_groups": {str(g): c for g, c in finished.items()}}
     save = lambda: _save(ckpt, chunk, state, job.meta(chunk, wall) |
                          {"compile_s": compile_s(), "frozen_seeds": frozen.as_json(), **grouped()}, signals)
-    bar = _progress(progress, spec.episodes, desc or trainer.env.name)
+    bar = _progress(ctx.progress, spec.episodes, desc or trainer.env.name)
     eval_key = jax.random.PRNGKey(10_000 + spec.base_seed)
     done_chunks = 0
     counts = to_host((state.episodes, state.env_steps))      # one fetch each time the state changes
@@ -195,7 +214,7 @@ def _train(job, spec, out, ckpt, loggers, resuming, source, progress, stop_after
         active = ~np.isin(groups, list(finished))
         if not active.any():
             break
-        if stop_after_chunks is not None and done_chunks >= stop_after_chunks:
+        if ctx.stop_after_chunks is not None and done_chunks >= ctx.stop_after_chunks:
             return {"interrupted": True, "chunk": chunk}
         episodes, steps = _progress_of(counts, frozen, active)
         if done_chunks == 0:
