@@ -585,7 +585,7 @@ def _main_grid(args) -> int:
                              "--cells-alone a non-negative one")
         variants = [("base", [])] + [_variant(v) for v in args.variant]
         for method in methods:
-            if not get_method(method).skill_chaining:
+            if not get_method(method).ldsc_agent:
                 raise ValueError(f"--methods: {method} has its own agent and program; a grid takes ldsc, dsc, ddpg")
             for map_name in maps:
                 for _, sets in variants:

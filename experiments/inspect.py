@@ -40,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print_report(trainer, state, meta)
-    if args.json and get_method(trainer.config.method).skill_chaining:
+    if args.json and get_method(trainer.config.method).ldsc_agent:
         Path(args.json).write_text(json.dumps({s: option_report(trainer, state, s) for s in range(trainer.n_seeds)},
                                               indent=2))
     if args.plot:

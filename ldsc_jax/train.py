@@ -231,7 +231,7 @@ class GridTrainer(Trainer):
         if not configs:
             raise ValueError("a grid needs at least one cell")
         for c in configs:
-            if not get_method(c.method).skill_chaining:
+            if not get_method(c.method).ldsc_agent:
                 raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
             if c.agent != configs[0].agent or c.physics != configs[0].physics:
                 raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
@@ -277,7 +277,7 @@ def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None
                 run_steps: int | None = None) -> Agent:
     """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic); `run_steps`:
     the run's step budget (see `Trainer`)."""
-    if get_method(config.method).skill_chaining:
+    if get_method(config.method).ldsc_agent:
         return LDSC(config.agent, env, tree, config.method, padding, run_steps)
     return OptionCritic(config.option_critic, env)
 

@@ -66,7 +66,7 @@ def option_critic(seeds, chunks, variants):
 
 if __name__ == "__main__":
     method, seeds, chunks, variants = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), ast.literal_eval(sys.argv[4])
-    if get_method(method).skill_chaining:
+    if get_method(method).ldsc_agent:
         ldsc_or_ddpg(method, seeds, chunks, variants)
     else:
         option_critic(seeds, chunks, variants)

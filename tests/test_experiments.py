@@ -472,9 +472,9 @@ def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
         get_method("ppo")
     for name, method in METHODS.items():
         trainer = make_train(ExperimentConfig(method=name, map="u_maze", tree=None), 1)
-        assert trainer.method is method and isinstance(trainer.agent, LDSC if method.skill_chaining else OptionCritic)
+        assert trainer.method is method and isinstance(trainer.agent, LDSC if method.ldsc_agent else OptionCritic)
         assert (trainer.tree is not None) == method.uses_tree
-        if method.skill_chaining:
+        if method.ldsc_agent:
             assert (trainer.agent.O > 1) == method.learned_options
 
 

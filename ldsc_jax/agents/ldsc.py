@@ -157,7 +157,7 @@ class LDSC:
         self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners(run_steps)
         self.S = env.n_subgoals
         self.method = get_method(method)
-        if not self.method.skill_chaining:
+        if not self.method.ldsc_agent:
             raise ValueError(f"method {method!r} has its own agent, not LDSC")
         if self.method.uses_tree and tree is None:
             raise ValueError(f"method {method!r} needs a subgoal tree")

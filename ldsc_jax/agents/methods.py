@@ -15,25 +15,26 @@ class Method:
 
     name: str
     summary: str
-    skill_chaining: bool    # the LDSC machinery: subgoals, an option table, DDPG option learners
+    ldsc_agent: bool        # runs on the LDSC agent: subgoals, an option table, DDPG option learners
+                            # (flat DDPG too, as one global option); otherwise it has its own agent
     uses_tree: bool         # subgoals from the LLM's tree; otherwise one subgoal, the task's final goal
     learned_options: bool   # skill chains grow; otherwise each subgoal has only its global option
 
     @property
     def transferable(self) -> bool:
         """Whether its options can seed another run (`--init-from`)."""
-        return self.skill_chaining
+        return self.ldsc_agent
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("ldsc", "LLM-guided skill chaining: the LLM's subgoal tree, a skill chain per subgoal",
-           skill_chaining=True, uses_tree=True, learned_options=True),
+           ldsc_agent=True, uses_tree=True, learned_options=True),
     Method("dsc", "Deep Skill Chaining: one skill chain back from the task's final goal",
-           skill_chaining=True, uses_tree=False, learned_options=True),
+           ldsc_agent=True, uses_tree=False, learned_options=True),
     Method("ddpg", "flat DDPG on the task reward (one learner, no options)",
-           skill_chaining=True, uses_tree=False, learned_options=False),
+           ldsc_agent=True, uses_tree=False, learned_options=False),
     Method("option_critic", "Option-Critic with continuous intra-option policies",
-           skill_chaining=False, uses_tree=False, learned_options=False),
+           ldsc_agent=False, uses_tree=False, learned_options=False),
 )}
 
 

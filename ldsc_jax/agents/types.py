@@ -35,7 +35,7 @@ class Agent(Protocol):
     """What `ldsc_jax.train.Trainer` needs of an agent: pure functions over ONE seed's state
     (the trainer vmaps them over seeds and scans `step` over a chunk).
 
-    Agents of a skill-chaining method (`Method.skill_chaining`) learn options: their
+    Agents of a method that runs on the LDSC agent (`Method.ldsc_agent`) learn options: their
     `fill_option_data` gathers a new option's data and takes its first learning steps (one seed
     at a time), and their state carries the option table that `ldsc_jax.transfer` moves between
     runs; the others have nothing to fill."""

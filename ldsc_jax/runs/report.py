@@ -82,7 +82,7 @@ def print_report(trainer, state, meta, out=None) -> None:
           file=out)
     for seed in range(seeds):
         print(f"\nseed {seed}: {int(np.asarray(state.episodes)[seed])} episodes", file=out)
-        if get_method(trainer.config.method).skill_chaining:
+        if get_method(trainer.config.method).ldsc_agent:
             print("  subgoal      slot kind    parent         status              coverage  execs  successes",
                   file=out)
             for r in option_report(trainer, state, seed):
@@ -108,7 +108,7 @@ def plot(trainer, state, directory: Path) -> list[Path]:
     ev = trainer.evaluate(state)
     for seed in range(trainer.n_seeds):
         rows = [r for r in option_report(trainer, state, seed) if r["slot"] >= 1 and r["status"] == "trained"] \
-            if get_method(trainer.config.method).skill_chaining else []
+            if get_method(trainer.config.method).ldsc_agent else []
         if not rows:
             print(f"seed {seed}: no options figure (no learned option of this seed is trained yet)")
         if rows:

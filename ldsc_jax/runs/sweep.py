@@ -274,7 +274,7 @@ def grid_groups(sweep: SweepConfig) -> list[list[int]]:
         return []
     groups: dict[str, list[int]] = {}
     for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
-        if init_from or not get_method(method).skill_chaining:
+        if init_from or not get_method(method).ldsc_agent:
             continue
         spec, config = run_spec(sweep, map_name), run_config(sweep, map_name, method)
         schedule = config.agent.schedule_length(spec.planned(config).step_budget)
