@@ -5,19 +5,19 @@
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
     python -m experiments.bench train --map far_key --seeds 5 --variant ... --rounds 6   # interleaved medians
-    python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
-    python -m experiments.bench grid ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
+    python -m experiments.bench joint --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
+    python -m experiments.bench joint ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
-DDPG steps, done between chunks). `train` and `grid` also count a step's ops, FLOPs and bytes
+DDPG steps, done between chunks). `train` and `joint` also count a step's ops, FLOPs and bytes
 of memory traffic in the compiled HLO (`ldsc_jax/hlo_stats.py`) and, on an H100 or H200,
 print the roofline of the measured step and the ops that move the most bytes.
 
-`grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
+`joint`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
-`--variant` times the grid again with other settings, `--profile` summarises a device trace of
-the grid's chunk (events per stream and the kernels that take the most GPU time per step).
+`--variant` times the joint program again with other settings, `--profile` summarises a device trace of
+its chunk (events per stream and the kernels that take the most GPU time per step).
 
 `env`: batched stepping of the maze environment (random actions, auto-reset) against bare
 MJX on the same model (the same substeps with constant controls, nothing else), side by
@@ -395,13 +395,13 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
     return row
 
 
-def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
+def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
                overrides: Sequence[str] = (), profile_dir: str | None = None,
                cells_alone: int | None = None, hlo_path: str | None = None) -> list[dict]:
     """The grid of (map, method) cells as one program against each cell's own program, side by side.
     `profile_dir`: also a device-trace summary of the grid's chunk. `cells_alone`: time only the
     first that many cells on their own (the sum of all is then estimated from their mean).
-    `hlo_path`: also write the grid program's HLO text there (gzipped)."""
+    `hlo_path`: also write the joint program's HLO text there (gzipped)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.train import GridTrainer, make_train
 
@@ -418,7 +418,7 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         rows.append(row)
 
     print(f"grid padding: {grid.padding}", flush=True)
-    report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
+    report(dict(program="joint", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
                 **_chunk_timing(grid, profile_dir=profile_dir, hlo_path=hlo_path)))
     print_trace_summary(rows[0]["trace"])
     del grid
@@ -474,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "variant (DIR/METHOD_SEEDS[_VARIANT].hlo.txt)")
     from experiments.cli import add_device_args
     add_device_args(p_train)
-    p_grid = sub.add_parser("grid", help="the grid of (map, method) cells as one program against each cell alone")
+    p_grid = sub.add_parser("joint", help="the (map, method) cells trained jointly, as one program, against each cell alone")
     p_grid.add_argument("--maps", default="far_key,key_room", help="comma-separated maps (default far_key,key_room)")
     p_grid.add_argument("--methods", default="ldsc,dsc,ddpg", help="comma-separated ldsc, dsc, ddpg (default all three)")
     p_grid.add_argument("--seeds", type=int, default=4, help="seeds per cell (default 4)")
@@ -485,14 +485,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_grid.add_argument("--cells-alone", type=int, default=None, metavar="N",
                         help="time only the first N cells on their own (default all; 0: the grid alone)")
     p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one grid chunk")
-    p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled grid program as gzipped "
-                        "HLO text (DIR/grid_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
+    p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled joint program as gzipped "
+                        "HLO text (DIR/joint_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     if args.what == "train":
         return _main_train(args)
-    if args.what == "grid":
-        return _main_grid(args)
+    if args.what == "joint":
+        return _main_joint(args)
 
     try:
         batches = [int(b) for b in args.batch.split(",") if b]
@@ -573,7 +573,7 @@ def _main_train(args) -> int:
     return 0
 
 
-def _main_grid(args) -> int:
+def _main_joint(args) -> int:
     from experiments.cli import announce_backend
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.agents.methods import get_method
@@ -601,10 +601,10 @@ def _main_grid(args) -> int:
             print(f"{name}: {';'.join(sets) or 'defaults'}", flush=True)
         profile = args.profile and os.path.join(args.profile, name)
         rows += [dict(variant=name, overrides=sets, **r) for r in
-                 bench_grid(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
+                 bench_joint(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
                             args.cells_alone if i == 0 else 0,
-                            args.hlo and os.path.join(args.hlo, f"grid_{name}.hlo.txt.gz"))]
-    grids = [r for r in rows if r["program"] == "grid"]
+                            args.hlo and os.path.join(args.hlo, f"joint_{name}.hlo.txt.gz"))]
+    grids = [r for r in rows if r["program"] == "joint"]
     for r in grids[1:] if len(grids) > 1 else []:
         r["time_vs_base"] = r["ms_per_step"] / grids[0]["ms_per_step"]
         print(f"  grid {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "

@@ -1,5 +1,5 @@
 """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
-text (`bench train --hlo`, `bench grid --hlo`), per element-step (`ldsc_jax.hlo_stats`)."""
+text (`bench train --hlo`, `bench joint --hlo`), per element-step (`ldsc_jax.hlo_stats`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from ldsc_jax.hlo_stats import describe_op, hlo_counts
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
-    text (`bench train --hlo`, `bench grid --hlo`; `.gz` read as gzip), per element-step."""
+    text (`bench train --hlo`, `bench joint --hlo`; `.gz` read as gzip), per element-step."""
     import argparse
     import gzip
     import sys

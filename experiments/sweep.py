@@ -55,13 +55,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
-    grid = p.add_mutually_exclusive_group()
-    grid.add_argument("--grid", dest="grid", action="store_const", const=True, default=None,
-                      help="train the ldsc, dsc and ddpg runs of equal settings as one compiled program (OUT/grid); "
-                           "the default on a GPU, where the runs would otherwise go one after another")
-    grid.add_argument("--no-grid", dest="grid", action="store_const", const=False,
-                      help="train every run as its own program, in its own worker process (--jobs); the default "
-                           "on a CPU with several cores, where that is faster")
+    joint = p.add_mutually_exclusive_group()
+    joint.add_argument("--joint", dest="joint", action="store_const", const=True, default=None,
+                       help="train the ldsc, dsc and ddpg runs of equal settings jointly, as one compiled program "
+                            "(OUT/joint); the default on a GPU, where the runs would otherwise go one after another")
+    joint.add_argument("--no-joint", dest="joint", action="store_const", const=False,
+                       help="train every run as its own program, in its own worker process (--jobs); the default "
+                            "on a CPU with several cores, where that is faster")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints, with "
                    "its settings (others given again are refused)")

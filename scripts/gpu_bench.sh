@@ -22,7 +22,7 @@ for m in ${methods//,/ }; do
     --json $OUT/train_$m.json "${extra[@]}" 2>&1 | grep -v warp | tee -a $OUT/train_bench.log
 done
 if [ -n "$GRID" ]; then
-  timeout $budget python3 -m experiments.bench grid --maps point_maze,four_rooms,e_maze,tunnel \
+  timeout $budget python3 -m experiments.bench joint --maps point_maze,four_rooms,e_maze,tunnel \
     --methods ldsc,dsc,ddpg --seeds 8 --steps 50 --json $OUT/grid_paper_8.json 2>&1 | grep -v warp | tee $OUT/grid.log
 fi
 [ -n "$PROFILE" ] && tar czf $OUT/bench_traces.tgz -C /tmp bench

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Table I's GPU rows: one map's ldsc, dsc and ddpg runs (8 seeds each, the paper's [400, 300]
-# DDPG networks, base seed 2026, the CPU table's evaluation) as one grid program, resumable
+# DDPG networks, base seed 2026, the CPU table's evaluation) as one joint program, resumable
 # across device commands on one warm machine (runs/ is kept between its calls).
 # Usage (device tool, carry [".whl"] made by ../shared/device/fetch_wheels.sh):
 #   bash scripts/gpu_table1.sh MAP SECONDS      # trains for at most SECONDS, then saves and stops
@@ -16,7 +16,7 @@ if [ -f $out/sweep.json ]; then
   args=(--resume)
 else
   args=(--preset paper --maps $map --methods ldsc,dsc,ddpg --seed 2026 --eval-every 50 --eval-episodes 10
-        --checkpoint-every 20 --grid)
+        --checkpoint-every 20 --joint)
 fi
 timeout --signal=TERM --kill-after=120 $budget python3 -m experiments.sweep "${args[@]}" --out $out --no-progress \
   2>&1 | grep -v warp | tee -a $out.log | tail -n 25

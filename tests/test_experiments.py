@@ -76,7 +76,7 @@ def fake_sweep(out: Path, monkeypatch, seen: list | None = None):
     episodes = "".join(json.dumps(dict(seed=s, episode=e, success=e > 1, episode_return=-10.0 * e)) + "\n"
                        for s in range(2) for e in range(4))
     two_maps = tiny_sweep(maps=(str(DATA / "tiny_room.toml"), str(DATA / "two_task_room.toml")), methods=("ddpg",),
-                          tree=None, episodes_per_map=(("two_task_room", 8),), grid=False)
+                          tree=None, episodes_per_map=(("two_task_room", 8),), joint=False)
 
     def fake_run(config, spec, run_dir, **kw):
         if seen is not None:
@@ -134,7 +134,7 @@ def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
     paper, cpu = sweep_lib.PRESETS["paper"], sweep_lib.PRESETS["paper-cpu"]
     assert cpu.maps == paper.maps and set(cpu.methods) == set(paper.methods) == {"ldsc", "dsc", "ddpg", "option_critic"}
     assert (cpu.run.seeds, cpu.run.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
-    assert (cpu.run.eval_episodes, cpu.run.base_seed, cpu.grid) == (10, 2026, False)
+    assert (cpu.run.eval_episodes, cpu.run.base_seed, cpu.joint) == (10, 2026, False)
     assert cpu.overrides == ("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]", "option_critic.critic_hidden=[64,64]")
     config = sweep_lib.run_config(cpu, "point_maze", "ldsc")
     assert tuple(config.agent.ddpg.hidden) == (64, 64) and config.agent.replay_capacity == ExperimentConfig().agent.replay_capacity
@@ -232,7 +232,7 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
 
 
-def sweep_args(sweep, out, grid=("--no-grid", "--jobs", "2")) -> list[str]:
+def sweep_args(sweep, out, grid=("--no-joint", "--jobs", "2")) -> list[str]:
     """The command line of `sweep` (a `tiny_sweep`) into `out`; by default one worker process per run."""
     args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
             *grid, "--no-progress", "--out", str(out)]
@@ -319,12 +319,12 @@ def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_pa
     import time
     from ldsc_jax.checkpoint import Checkpoints
     from tests.test_runs import cut_in_half
-    sweep = tiny_sweep(grid=True, episodes=10)
+    sweep = tiny_sweep(joint=True, episodes=10)
     reference, out = tmp_path / "reference", tmp_path / "out"
     sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
-    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--grid", "--jobs", "1"))],
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--joint", "--jobs", "1"))],
                             cwd=Path(__file__).parent.parent, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    log = out / "grid" / "episodes.jsonl"
+    log = out / "joint" / "episodes.jsonl"
 
     def chunks_logged() -> int:
         rows = []
@@ -341,13 +341,13 @@ def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_pa
     proc.wait()
     assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished
     # ... and its newest grid checkpoint damaged: the resume moves it aside and goes on from an older one.
-    store = Checkpoints(out / "grid" / "checkpoints")
+    store = Checkpoints(out / "joint" / "checkpoints")
     newest = max(store.all_steps())
     store.close()
-    cut_in_half(out / "grid" / "checkpoints" / str(newest))
+    cut_in_half(out / "joint" / "checkpoints" / str(newest))
     assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
     assert f"checkpoint {newest} cannot be read" in capsys.readouterr().err
-    assert (out / "grid" / "checkpoints-damaged" / str(newest)).is_dir()
+    assert (out / "joint" / "checkpoints-damaged" / str(newest)).is_dir()
     for method in sweep.methods:
         for name in ("episodes.jsonl", "evals.jsonl"):
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()

@@ -128,12 +128,12 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
                     stop_after_chunks=2) is None
     assert not (tmp_path / "b" / "key_room" / "ldsc" / "summary.json").exists()
     # A resumed sweep rebuilds the grid's cells from the settings the grid started with.
-    from ldsc_jax.runs.sweep import started_grid_configs
-    started = started_grid_configs(tmp_path / "b" / "grid")
+    from ldsc_jax.runs.sweep import started_joint_configs
+    started = started_joint_configs(tmp_path / "b" / "grid")
     assert list(started) == [f"{m}/{k}" for m, k in CELLS[:2]]
     assert list(started.values()) == [c.config for c in grid_cells(tmp_path / "b")]
     resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
-    strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
+    strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "joint")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]
     assert [s["method"] for s in straight] == ["ldsc", "dsc"] and straight[0]["seeds"] == 2
     # Each cell stops where its own budget is reached, as a run of its own would.
@@ -176,30 +176,34 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     assert (grid_dir / "summary.json").exists()
 
 
-def test_sweeps_group_the_ldsc_family_into_grid_programs():
+def test_sweeps_group_the_ldsc_family_into_joint_programs(tmp_path):
     from ldsc_jax.runs import sweep as sweep_lib
     quick = sweep_lib.PRESETS["quick"]
-    assert quick.grid is None and sweep_lib.grid_groups(quick) == []          # undecided
-    assert sweep_lib.resolve_grid(quick, jobs=1).grid is True and sweep_lib.resolve_grid(quick, jobs=2).grid is False
-    assert sweep_lib.resolve_grid(dataclasses.replace(quick, grid=False), jobs=1).grid is False
-    assert sweep_lib.grid_groups(dataclasses.replace(quick, grid=True)) == [[0, 1]]
-    paper = dataclasses.replace(sweep_lib.PRESETS["paper"], grid=True)
-    cells = sweep_lib.grid(paper)
-    groups = sweep_lib.grid_groups(paper)
+    assert quick.joint is None and sweep_lib.joint_groups(quick) == []          # undecided
+    assert sweep_lib.resolve_joint(quick, jobs=1).joint is True and sweep_lib.resolve_joint(quick, jobs=2).joint is False
+    assert sweep_lib.resolve_joint(dataclasses.replace(quick, joint=False), jobs=1).joint is False
+    assert sweep_lib.joint_groups(dataclasses.replace(quick, joint=True)) == [[0, 1]]
+    paper = dataclasses.replace(sweep_lib.PRESETS["paper"], joint=True)
+    cells = sweep_lib.sweep_runs(paper)
+    groups = sweep_lib.joint_groups(paper)
     # Tunnel's 700 episodes stretch its schedules differently: its own program; Option-Critic none.
     assert [sorted({cells[i][0] for i in g}) for g in groups] == [["e_maze", "four_rooms", "point_maze"], ["tunnel"]]
     assert all(cells[i][1] != "option_critic" for g in groups for i in g) and sum(map(len, groups)) == 12
-    saved = {k: v for k, v in sweep_lib.sweep_to_dict(quick).items() if k != "grid"}   # a sweep.json of an older version
-    assert sweep_lib.sweep_from_dict(saved).grid is False
+    saved = {k: v for k, v in sweep_lib.sweep_to_dict(quick).items() if k != "joint"}  # a sweep.json of an older version
+    assert sweep_lib.sweep_from_dict(saved).joint is False
+    assert sweep_lib.sweep_from_dict({**saved, "grid": True}).joint is True          # its earlier name
+    assert sweep_lib.joint_dir(tmp_path, 0) == tmp_path / "joint" and sweep_lib.joint_dir(tmp_path, 2).name == "joint2"
+    (tmp_path / "grid1").mkdir()                                   # a sweep started by an earlier version
+    assert sweep_lib.joint_dir(tmp_path, 1) == tmp_path / "grid1"
 
 
 def test_grid_commands_refuse_bad_input(capsys):
     from experiments import bench, sweep as sweep_mod
-    assert bench.main(["grid", "--methods", "ldsc,option_critic"]) == 2
+    assert bench.main(["joint", "--methods", "ldsc,option_critic"]) == 2
     assert "option_critic has its own agent" in capsys.readouterr().err
-    assert bench.main(["grid", "--maps", "nowhere"]) == 2
+    assert bench.main(["joint", "--maps", "nowhere"]) == 2
     assert "unknown map 'nowhere'" in capsys.readouterr().err
     with pytest.raises(SystemExit) as both:
-        sweep_mod.parse_args(["--grid", "--no-grid"])
+        sweep_mod.parse_args(["--joint", "--no-joint"])
     assert both.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
-    assert sweep_mod.parse_args(["--no-grid", "--out", "/nonexistent/x"])[0].grid is False
+    assert sweep_mod.parse_args(["--no-joint", "--out", "/nonexistent/x"])[0].joint is False

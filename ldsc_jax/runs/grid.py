@@ -55,12 +55,12 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
     spec = spec.planned(configs[0])
     trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices, run_steps=spec.step_budget)
     padding = dataclasses.asdict(trainer.padding)
-    settings = {"grid": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
+    settings = {"cells": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
                 "padding": padding, "run": dataclasses.asdict(spec)}
     cell_specs = [dataclasses.replace(spec, padding=padding, step_budget=b) for b in budgets]
     cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(s)} for c, s in zip(configs, cell_specs)]
     job = Job(trainer, settings, lambda chunk, wall: dict(format=RUN_FORMAT, **settings, chunk=chunk, wall_s=wall),
-              map="grid", method="grid",
+              map="joint", method="joint",
               loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings),
               groups=trainer.element_cell)
     trained = (out / "summary.json").exists()
@@ -72,7 +72,7 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
         resuming = resume and has_checkpoint(out / "checkpoints")
         with interrupt_signals() as signals:
             summary = run_job(job, spec, RunContext(out, signals, resume, resuming, progress=progress,
-                                                    stop_after_chunks=stop_after_chunks, desc="grid"))
+                                                    stop_after_chunks=stop_after_chunks, desc="joint"))
         if summary.get("interrupted"):
             return None
     return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_specs[c])
@@ -147,7 +147,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     run_dir.mkdir(parents=True, exist_ok=True)
     chunks = summary["finished_groups"][str(c)]          # where the cell reached its budget and stopped
     own = dict({k: v for k, v in summary.items() if k not in ("env_steps_per_element", "finished_groups")},
-               map=Path(config.map).stem, method=config.method, seeds=len(rows), grid=str(grid_dir), chunks=chunks,
+               map=Path(config.map).stem, method=config.method, seeds=len(rows), joint=str(grid_dir), chunks=chunks,
                env_steps_per_seed=summary["env_steps_per_element"][rows[0]],
                episodes_per_seed=pick(summary["episodes_per_seed"]),
                frozen_seeds={str(local[int(e)]): chunk for e, chunk in summary["frozen_seeds"].items()
@@ -161,7 +161,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     ckpt = Checkpoints(run_dir / "checkpoints")
     try:
         ckpt.save(chunks, cell_state, run_meta(config, dataclasses.asdict(spec), chunks, summary["train_wall_s"])
-                  | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "grid": str(grid_dir)})
+                  | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "joint": str(grid_dir)})
     finally:
         ckpt.close()
     episodes = _cell_rows(logs.read_rows(grid_dir / "episodes.jsonl"), rows)
@@ -169,7 +169,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
              if r["chunk"] <= chunks]
     logs.write_atomic(run_dir / "config.json", json.dumps(
         {"format": RUN_FORMAT, "config": config_to_dict(config), "run": dataclasses.asdict(spec),
-         "grid": str(grid_dir)}, indent=2))
+         "joint": str(grid_dir)}, indent=2))
     logs.write_atomic(run_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in episodes))
     logs.write_atomic(run_dir / "evals.jsonl", "".join(json.dumps(r) + "\n" for r in evals))
     logs.write_atomic(run_dir / "summary.json", json.dumps(own, indent=2))   # last: the folder is complete

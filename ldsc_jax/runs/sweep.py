@@ -74,9 +74,9 @@ class SweepConfig:
     episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `run.episodes`, e.g. tunnel 700
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
-    grid: bool | None = None             # the ldsc/dsc/ddpg runs of equal settings as one compiled program
-                                         # (runs.grid; OUT/grid) instead of one program (and process) per run;
-                                         # None: decided at the start (see `resolve_grid`), then kept
+    joint: bool | None = None            # the ldsc/dsc/ddpg runs of equal settings trained jointly, as one
+                                         # compiled program (runs.grid; OUT/joint), instead of one program (and
+                                         # process) per run; None: decided at the start (`resolve_joint`), then kept
 
 
 PAPER_MAPS = ("point_maze", "four_rooms", "e_maze", "tunnel")
@@ -95,7 +95,7 @@ PRESETS = {
                                                      base_seed=2026),
                              episodes_per_map=(("tunnel", 700),),
                              overrides=("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]",
-                                        "option_critic.critic_hidden=[64,64]"), grid=False),
+                                        "option_critic.critic_hidden=[64,64]"), joint=False),
 }
 
 
@@ -109,12 +109,15 @@ def sweep_to_dict(sweep: SweepConfig) -> dict[str, Any]:
 
 def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
     """The SweepConfig of a flat object (`sweep_to_dict`, as sweep.json keeps it); fields it lacks
-    take the defaults, but for `grid`: False (sweeps written before the grid program ran one
-    program per run). TypeError for a field that is neither the sweep's nor a run option."""
+    take the defaults, but for `joint`: False (sweeps written before the joint program ran one
+    program per run; earlier sweep.json files call it `grid`). TypeError for a field that is
+    neither the sweep's nor a run option."""
     data = dict(data)
     names = {f.name for f in run_options()}
     run = dataclasses.replace(QUICK_RUN, **{k: data.pop(k) for k in list(data) if k in names})
-    data.setdefault("grid", False)
+    if "grid" in data:
+        data["joint"] = data.pop("grid")
+    data.setdefault("joint", False)
     for key in ("maps", "methods", "overrides"):
         if key in data:
             data[key] = tuple(data[key])
@@ -140,7 +143,7 @@ def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) ->
     return dataclasses.replace(sweep.run, episodes=episodes, init_from=init_from)
 
 
-def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
+def sweep_runs(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
     """(map, method, label, init_from) of every run; with `init_from`, a transferable method runs
     from scratch (label METHOD) and from the checkpoint's options (METHOD+transfer), same seeds."""
     cells = []
@@ -166,7 +169,7 @@ def validate(sweep: SweepConfig) -> None:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
     if sweep.run.init_from:
         check_checkpoint(Path(sweep.run.init_from), "--init-from")
-    for map_name, method, _, init_from in grid(sweep):
+    for map_name, method, _, init_from in sweep_runs(sweep):
         config = run_config(sweep, map_name, method)
         validate_config(config)
         run_spec(sweep, map_name, init_from)          # the map's episodes are a count of the run too
@@ -246,7 +249,7 @@ def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, dev
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
               devices: int | None = None, jobs: int | None = None,
               on_start: Callable[[], None] | None = None) -> list[dict[str, Any]]:
-    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
+    """Train the sweep's runs into `out` (skipping finished runs when resuming) and write the summaries.
     `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
     once, each in its own process (None: `default_jobs`); a run's results do not depend on it.
     `on_start` is called once the sweep holds its folder, before the first run."""
@@ -257,23 +260,24 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
-def resolve_grid(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
-    """`sweep` with `grid` decided: one program per group of equal settings, unless the runs
+def resolve_joint(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
+    """`sweep` with `joint` decided: one program per group of equal settings, unless the runs
     would train side by side in several worker processes (a CPU with several cores, or
     `jobs` > 1), which on a 2-core CPU is faster (the quick preset: 241 s against 282 s)."""
-    if sweep.grid is not None:
+    if sweep.joint is not None:
         return sweep
-    return dataclasses.replace(sweep, grid=(jobs or default_jobs(len(grid(sweep)))) == 1)
+    return dataclasses.replace(sweep, joint=(jobs or default_jobs(len(sweep_runs(sweep)))) == 1)
 
 
-def grid_groups(sweep: SweepConfig) -> list[list[int]]:
-    """The cells (indices into `grid(sweep)`) that train as one program each: the ldsc, dsc and
-    ddpg cells from scratch whose run settings and resolved agent settings are equal (with
-    `sweep.grid`; none without). Option-Critic and transfer cells run on their own."""
-    if not sweep.grid:       # False, or None (undecided: see resolve_grid)
+def joint_groups(sweep: SweepConfig) -> list[list[int]]:
+    """The runs (indices into `sweep_runs(sweep)`) that train jointly, as one program each: the
+    ldsc, dsc and ddpg runs from scratch whose run settings, agent settings and exploration
+    schedules are equal (with `sweep.joint`; none without). Option-Critic and transfer runs train
+    on their own."""
+    if not sweep.joint:       # False, or None (undecided: see resolve_joint)
         return []
     groups: dict[str, list[int]] = {}
-    for i, (map_name, method, _, init_from) in enumerate(grid(sweep)):
+    for i, (map_name, method, _, init_from) in enumerate(sweep_runs(sweep)):
         if init_from or not get_method(method).ldsc_agent:
             continue
         spec, config = run_spec(sweep, map_name), run_config(sweep, map_name, method)
@@ -292,15 +296,23 @@ def load_sweep_config(out: Path) -> SweepConfig:
                       fix="start the sweep over in another --out")
 
 
-def started_grid_configs(grid_dir: Path) -> dict[str, ExperimentConfig]:
-    """{"MAP/LABEL": config} of the grid started in `grid_dir` (none if it was not), so that a
-    resumed grid keeps the settings it was started with whatever defaults changed since."""
-    if not (grid_dir / "config.json").exists():
+def joint_dir(out: Path, k: int) -> Path:
+    """The folder of the sweep's `k`th joint program: OUT/joint, OUT/joint1, ... (OUT/grid,
+    OUT/grid1, ... in sweeps started by earlier versions)."""
+    suffix = "" if k == 0 else str(k)
+    earlier = out / f"grid{suffix}"
+    return earlier if earlier.is_dir() else out / f"joint{suffix}"
+
+
+def started_joint_configs(joint: Path) -> dict[str, ExperimentConfig]:
+    """{"MAP/LABEL": config} of the joint program started in `joint` (none if it was not), so
+    that a resumed one keeps the settings it was started with whatever defaults changed since."""
+    if not (joint / "config.json").exists():
         return {}
-    # keyed by map/label, the cell folder's last two parts (the sweep folder may have moved)
-    return read_saved(grid_dir / "config.json", "the grid's settings",
+    # keyed by map/label, the run folder's last two parts (the sweep folder may have moved)
+    return read_saved(joint / "config.json", "the joint program's settings",
                       lambda saved: {Path(c["run_dir"]).parent.name + "/" + Path(c["run_dir"]).name:
-                                     config_from_dict(c["config"]) for c in saved["grid"]},
+                                     config_from_dict(c["config"]) for c in saved.get("cells", saved.get("grid"))},
                       fix="start the sweep over in another --out")
 
 
@@ -336,29 +348,29 @@ def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
 
 
 def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dict[str, Any]]:
-    sweep = resolve_grid(sweep, jobs)
+    sweep = resolve_joint(sweep, jobs)
     if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **sweep_to_dict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
-    cells = grid(sweep)
-    in_grid = set()
-    for k, group in enumerate(grid_groups(sweep)):
-        in_grid.update(group)
+    cells = sweep_runs(sweep)
+    joint = set()
+    for k, group in enumerate(joint_groups(sweep)):
+        joint.update(group)
         dirs = [out / Path(cells[i][0]).stem / cells[i][2] for i in group]
         if all((d / "summary.json").exists() for d in dirs):
             summaries.update({i: json.loads((d / "summary.json").read_text()) for i, d in zip(group, dirs)})
             continue
-        grid_dir = out / ("grid" if k == 0 else f"grid{k}")
-        started = started_grid_configs(grid_dir)
+        folder = joint_dir(out, k)
+        started = started_joint_configs(folder)
         members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, cells[i][0], cells[i][1]), d,
                         f"{Path(cells[i][0]).stem}/{cells[i][2]}") for i, d in zip(group, dirs)]
-        done = run_grid(members, run_spec(sweep, cells[group[0]][0]), grid_dir,
-                        resume=resume and (grid_dir / "config.json").exists(), progress=progress, devices=devices)
+        done = run_grid(members, run_spec(sweep, cells[group[0]][0]), folder,
+                        resume=resume and (folder / "config.json").exists(), progress=progress, devices=devices)
         summaries.update(zip(group, done))
     pending = []
     for i, (map_name, method, label, init_from) in enumerate(cells):
         run_dir = out / Path(map_name).stem / label
-        if i in in_grid:
+        if i in joint:
             continue
         if (run_dir / "summary.json").exists():
             summaries[i] = json.loads((run_dir / "summary.json").read_text())
@@ -417,7 +429,7 @@ def export_results(out: Path, dest: Path) -> list[str]:
         if (out / name).exists():
             shutil.copyfile(out / name, dest / name)
     done = []
-    for map_name, _, label, _ in grid(sweep):
+    for map_name, _, label, _ in sweep_runs(sweep):
         run_dir, copy = out / Path(map_name).stem / label, dest / Path(map_name).stem / label
         if not (run_dir / "summary.json").exists():
             continue
@@ -457,7 +469,7 @@ def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
 
 def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
     runs = []
-    for map_name, _, label, _ in grid(sweep):
+    for map_name, _, label, _ in sweep_runs(sweep):
         run_dir = out / Path(map_name).stem / label
         if (run_dir / "summary.json").exists():
             runs.append(load_run(run_dir, Path(map_name).stem, label))
@@ -555,10 +567,10 @@ def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None
               "there (some of its values exceed the 1,000-step limit), so it is not comparable with ours."]
     lines += improvement_table(runs)
     lines += task_table(runs)
-    missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in grid(sweep)
+    missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in sweep_runs(sweep)
                if not (out / Path(m).stem / label / "summary.json").exists()]
     if missing:
-        lines += ["", f"Not finished yet ({len(missing)} of {len(grid(sweep))} runs): {', '.join(missing)}."]
+        lines += ["", f"Not finished yet ({len(missing)} of {len(sweep_runs(sweep))} runs): {', '.join(missing)}."]
     wall, invocations = sweep_wall_time(out, running_s)
     if invocations:
         lines += ["", f"Sweep wall time{' so far' if missing else ''}: {wall:,.0f} s ({invocations} invocation"
