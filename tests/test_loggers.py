@@ -19,7 +19,7 @@ from experiments import train as train_mod
 from ldsc_jax import runs
 from ldsc_jax.runs import loggers as loggers_mod
 from ldsc_jax.runs.logs import read_rows
-from ldsc_jax.runs.sweep import PRESETS, run_spec, sweep_from_dict
+from ldsc_jax.runs.sweep import PRESETS, run_spec, sweep_from_dict, sweep_to_dict
 from tests.test_runs import ARGS, config_and_spec
 
 
@@ -173,14 +173,15 @@ def test_a_missing_logger_package_is_exit_2_before_anything_is_written(tmp_path,
 
 
 def test_a_sweep_keeps_its_loggers_for_every_run_and_on_resume():
-    sweep = dataclasses.replace(PRESETS["quick"], loggers=("tensorboard", "wandb"))
+    quick = PRESETS["quick"]
+    sweep = dataclasses.replace(quick, run=dataclasses.replace(quick.run, loggers=("tensorboard", "wandb")))
     assert run_spec(sweep, "far_key").loggers == ("tensorboard", "wandb")
-    saved = json.loads(json.dumps(dataclasses.asdict(sweep)))
+    saved = json.loads(json.dumps(sweep_to_dict(sweep)))
     assert sweep_from_dict(saved) == sweep
     del saved["loggers"]                                                   # a sweep.json of an older version
-    assert sweep_from_dict(saved).loggers == ()
+    assert sweep_from_dict(saved).run.loggers == ()
     parsed, *_ = sweep_mod.parse_args(["--logger", "tensorboard", "--logger", "tensorboard", "--out", "/nonexistent/x"])
-    assert parsed.loggers == ("tensorboard",)
+    assert parsed.run.loggers == ("tensorboard",)
 
 
 def test_loggers_write_off_the_training_loop_and_a_failure_stops_only_them(tmp_path, monkeypatch, capsys):
