@@ -13,6 +13,7 @@ from ldsc_jax import runs
 from ldsc_jax.agents import config as config_io
 from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.runs import sweep as sweep_lib
+from ldsc_jax.runs import table as table_lib
 from ldsc_jax.train import make_train
 
 DATA = Path(__file__).parent / "data"
@@ -146,7 +147,7 @@ def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
 def test_improvement_table_compares_ldsc_with_each_method_of_its_map():
     def fake(method, success):
         return dict(map="m", method=method, summary=dict(final_eval=dict(success_rate=success)), episodes=[])
-    lines = sweep_lib.improvement_table([fake("ldsc", [1.0, 1.0, 0.5]), fake("dsc", [0.0, 0.5, 0.5]),
+    lines = table_lib.improvement_table([fake("ldsc", [1.0, 1.0, 0.5]), fake("dsc", [0.0, 0.5, 0.5]),
                                          fake("ddpg", [None, 1.0, 1.0])])
     assert "| m | dsc | 0.89 (" in "\n".join(lines)            # pairs: 3 + 3 + (1 + 0.5 + 0.5 tie) of 9 -> 8/9
     assert "| m | ddpg | 0.33 (" in "\n".join(lines)           # a frozen seed (None) left out: 2 of 6 pairs win
@@ -480,7 +481,7 @@ def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
 
 def test_reward_curve_statistics():
     episodes = [{"seed": s, "episode_return": float(r)} for s in range(2) for r in ([-10] * 5 if s == 0 else [-20] * 5)]
-    x, mean, low, high = sweep_lib.reward_curves(episodes, seeds=2, window=2)
+    x, mean, low, high = table_lib.reward_curves(episodes, seeds=2, window=2)
     np.testing.assert_allclose(mean, -15.0)
     np.testing.assert_allclose(low, -20.0)          # two seeds: the bootstrap band spans them
     np.testing.assert_allclose(high, -10.0)
