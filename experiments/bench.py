@@ -398,8 +398,8 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
 def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
                overrides: Sequence[str] = (), profile_dir: str | None = None,
                cells_alone: int | None = None, hlo_path: str | None = None) -> list[dict]:
-    """The grid of (map, method) cells as one program against each cell's own program, side by side.
-    `profile_dir`: also a device-trace summary of the grid's chunk. `cells_alone`: time only the
+    """The (map, method) cells as one joint program against each cell's own program, side by side.
+    `profile_dir`: also a device-trace summary of the joint program's chunk. `cells_alone`: time only the
     first that many cells on their own (the sum of all is then estimated from their mean).
     `hlo_path`: also write the joint program's HLO text there (gzipped)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
@@ -417,7 +417,7 @@ def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: 
         print_roofline(row)
         rows.append(row)
 
-    print(f"grid padding: {grid.padding}", flush=True)
+    print(f"joint padding: {grid.padding}", flush=True)
     report(dict(program="joint", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
                 **_chunk_timing(grid, profile_dir=profile_dir, hlo_path=hlo_path)))
     print_trace_summary(rows[0]["trace"])
@@ -435,7 +435,7 @@ def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: 
                  fusions=round(scale * sum(r["fusions"] for r in alone)),
                  ms_per_step=scale * sum(r["ms_per_step"] for r in alone))
     report(total)
-    print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
+    print(f"joint / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x", flush=True)
     return rows
 
@@ -481,10 +481,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_grid.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
     p_grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
     p_grid.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
-                        help="also time the grid with these overrides, side by side (repeatable)")
+                        help="also time the joint program with these overrides, side by side (repeatable)")
     p_grid.add_argument("--cells-alone", type=int, default=None, metavar="N",
-                        help="time only the first N cells on their own (default all; 0: the grid alone)")
-    p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one grid chunk")
+                        help="time only the first N cells on their own (default all; 0: the joint program alone)")
+    p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one joint chunk")
     p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled joint program as gzipped "
                         "HLO text (DIR/joint_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
@@ -586,7 +586,7 @@ def _main_joint(args) -> int:
         variants = [("base", [])] + [_variant(v) for v in args.variant]
         for method in methods:
             if not get_method(method).ldsc_agent:
-                raise ValueError(f"--methods: {method} has its own agent and program; a grid takes ldsc, dsc, ddpg")
+                raise ValueError(f"--methods: {method} has its own agent and program; a joint program takes ldsc, dsc, ddpg")
             for map_name in maps:
                 for _, sets in variants:
                     validate_config(apply_overrides(ExperimentConfig(method=method, map=map_name), [*args.set, *sets]))
@@ -607,7 +607,7 @@ def _main_joint(args) -> int:
     grids = [r for r in rows if r["program"] == "joint"]
     for r in grids[1:] if len(grids) > 1 else []:
         r["time_vs_base"] = r["ms_per_step"] / grids[0]["ms_per_step"]
-        print(f"  grid {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "
+        print(f"  joint {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "
               f"{';'.join(r['overrides'])}", flush=True)
     if args.json:
         with open(args.json, "w") as f:

@@ -15,7 +15,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="python -m experiments.hlo_stats", description=main.__doc__)
     parser.add_argument("file", help="HLO text of a compiled chunk (gzipped if it ends in .gz)")
-    parser.add_argument("--elements", type=int, default=1, help="seeds or grid elements the program batches "
+    parser.add_argument("--elements", type=int, default=1, help="seeds or joint-program elements the program batches "
                         "(the per-element numbers divide by it; default 1)")
     parser.add_argument("--top", type=int, default=15, help="how many of the heaviest ops to list (default 15)")
     args = parser.parse_args(argv)

@@ -1,8 +1,8 @@
-"""Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
+"""Sweeps: every (map, method) pair as a run, all seeds of a run vmapped in one process; on the CPU
 the runs go side by side in --jobs worker processes (default: one per core, at most one per run).
 
     python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on far_key
-    python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
+    python -m experiments.sweep --preset paper --out runs/paper     # Table I (GPU)
     python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
     python -m experiments.sweep --preset paper --devices 4          # 2 of the 8 seeds on each of 4 GPUs
@@ -40,7 +40,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I grid, GPU) or paper-cpu "
+                   help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I, GPU) or paper-cpu "
                         "(Table I on a 2-core CPU: [64, 64] DDPG networks, seeds 2026-2033, many hours); default quick")
     p.add_argument("--config", metavar="FILE", help="JSON file with fields of a sweep.json (applied after the preset)")
     p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")

@@ -142,7 +142,7 @@ class Trainer:
     def train_chunk(self, state: AgentState, active: np.ndarray | None = None) -> tuple[AgentState, EpisodeLog]:
         """Advance every seed `chunk_steps` env steps, then do any pending structural work.
         `active` [seeds] bool: only those seeds advance, the others stay as they were (their
-        episodes still appear in the log; a grid's finished cells)."""
+        episodes still appear in the log; a joint program's finished cells)."""
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
         if active is None:
@@ -218,7 +218,7 @@ class GridTrainer(Trainer):
     seeds each: element i is cell `element_cell[i]` with seed number `seed_numbers[i]`.
 
     Maps, methods and trees are data (`LDSC.bind`): every cell is padded to `padding` (by
-    default the smallest that covers them), so the grid has one shape whatever its cells. An
+    default the smallest that covers them), so the joint program has one shape whatever its cells. An
     element's random streams come from its own seed number alone, so its results do not depend
     on what else the batch holds, given the same padding. The cells must share one agent config
     (`ExperimentConfig.agent`) and one physics (`ExperimentConfig.physics`); `run_steps` is
@@ -229,13 +229,13 @@ class GridTrainer(Trainer):
                  run_steps: int | None = None):
         configs = list(configs)
         if not configs:
-            raise ValueError("a grid needs at least one cell")
+            raise ValueError("a joint program needs at least one cell")
         for c in configs:
             if not get_method(c.method).ldsc_agent:
-                raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
+                raise ValueError(f"method {c.method!r} has its own agent: it cannot join a joint program of the LDSC family")
             if c.agent != configs[0].agent or c.physics != configs[0].physics:
                 raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
-                                 "agent or physics settings; a grid shares one (run them as separate grids)")
+                                 "agent or physics settings; a joint program shares one (run them as separate ones)")
         specs = [envs_mjx.load_spec(c.map) for c in configs]
         plain = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics) for c in configs]
         trees = [load_env_tree(env, c.tree) if get_method(c.method).uses_tree else None for c, env in zip(configs, plain)]
@@ -285,7 +285,7 @@ def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None
 def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
                padding: GridPadding | dict | None = None, run_steps: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use); `padding`: the counts
-    of the grid it was a cell of (`GridTrainer`), whose state it then reads and writes;
+    of the joint program it was a cell of (`GridTrainer`), whose state it then reads and writes;
     `run_steps`: the run's step budget (see `Trainer`)."""
     return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding), run_steps)
 

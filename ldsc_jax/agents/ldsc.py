@@ -197,7 +197,7 @@ class LDSC:
 
     def bind(self, problem: Problem) -> "LDSC":
         """This agent solving `problem` (arrays, possibly traced under vmap) instead of its own:
-        the agent of another element of the same padded grid."""
+        the agent of another element of the same padded joint program."""
         agent = copy.copy(self)
         agent.problem, agent.env = problem, self.env.bind(problem.env)
         return agent

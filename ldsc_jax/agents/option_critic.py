@@ -206,7 +206,7 @@ class OptionCritic:
     def __init__(self, config: OptionCriticConfig, env: PointMazeEnv):
         self.config, self.env = config, env
         self.T = 1   # one task: Option-Critic has no subgoal tree
-        self.problem = env.params   # what differs between the elements of a padded grid: the map
+        self.problem = env.params   # what differs between the elements of a padded joint program: the map
         self.O, self.A, self.obs_size = config.n_options, env.action_size, env.observation_size
         self.net = OptionNetwork(self.O, self.A, tuple(config.hidden), config.log_std_min, config.log_std_max)
         self.critic = IntraOptionCritic(self.O, tuple(config.critic_hidden))

@@ -1,5 +1,5 @@
 """Types shared by every agent that the trainer drives: the per-step outputs, the protocol, and
-what differs between the agents of one compiled grid (`Problem`, padded to `GridPadding`)."""
+what differs between the agents of one joint program (`Problem`, padded to `GridPadding`)."""
 
 from __future__ import annotations
 
@@ -41,10 +41,10 @@ class Agent(Protocol):
     runs; the others have nothing to fill."""
 
     T: int   # tasks (instructions) the agent trains on; 1 without a multi-task tree
-    problem: Any   # what it solves, as arrays: the map (and plans); differs between the elements of a grid
+    problem: Any   # what it solves, as arrays: the map (and plans); differs between the elements of a joint program
 
     def bind(self, problem: Any) -> "Agent":
-        """The same agent solving `problem` (another element of its padded grid; traced under vmap)."""
+        """The same agent solving `problem` (another element of its padded joint program; traced under vmap)."""
 
     def init(self, key: jax.Array) -> Any:
         """A seed's initial state, its first episode begun."""
@@ -74,7 +74,7 @@ class Agent(Protocol):
 
 @dataclasses.dataclass(frozen=True)
 class GridPadding:
-    """Common counts of a grid's agents: the maps' (`env`), tasks and plans per task. In a padded
+    """Common counts of a joint program's agents: the maps' (`env`), tasks and plans per task. In a padded
     agent every method has 1 + max_options option slots (DDPG uses only slot 0)."""
 
     env: Padding
@@ -84,7 +84,7 @@ class GridPadding:
 
 @struct.dataclass
 class Problem:
-    """What differs between the agents of one compiled grid (map, method, tree), as arrays;
+    """What differs between the agents of one joint program (map, method, tree), as arrays;
     `LDSC.bind` gives the agent of any of them."""
 
     env: MazeParams

@@ -187,7 +187,7 @@ class RunLoggers:
 
     def write_chunk(self, rows: Sequence[dict], eval_row: dict | None, chunk_end_step: int, active=None) -> None:
         """A chunk's episode rows and evaluation row (see `chunk_scalars`); `active`: which seeds
-        trained in it (a grid's finished cells stay out of its logs; one run's seeds all do)."""
+        trained in it (a joint program's finished cells stay out of its logs; one run's seeds all do)."""
         if self.queue is not None:
             self.write(chunk_scalars(rows, eval_row, chunk_end_step))
 

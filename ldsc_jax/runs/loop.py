@@ -51,7 +51,7 @@ class Job:
     map: str
     method: str
     loggers: Callable[..., Any] = RunLoggers   # (names, out, settings, name) -> the run's loggers
-    groups: Any = None           # [seeds] int: seeds that finish together (a grid's cells); None: all at once
+    groups: Any = None           # [seeds] int: seeds that finish together (a joint program's cells); None: all at once
     final_state: Any = None      # the state at the end of training (set by the loop)
 
     @classmethod

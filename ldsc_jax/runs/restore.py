@@ -38,7 +38,7 @@ def check_checkpoint(path: Path, flag: str) -> None:
 
 def read_saved(path: Path, what: str, parse: Callable[[dict], T],
                fix: str = "start a new run in another --out") -> T:
-    """`parse` of the versioned JSON file `path` (a run's or grid's config.json, a sweep.json),
+    """`parse` of the versioned JSON file `path` (a run's or joint program's config.json, a sweep.json),
     or BadInput naming the file, what it should hold and the fix (unreadable, another format,
     unknown or missing fields)."""
     try:

@@ -42,7 +42,7 @@ class RunSpec:
                                        "Biases (OUT/wandb/; WANDB_MODE=offline works without a network); repeatable; kept on "
                                        "--resume",
                                        flag="--logger", metavar="{" + ",".join(LOGGERS) + "}")
-    padding: dict | None = None   # a sweep grid's cell: the padding its agent was built with (GridPadding as a dict)
+    padding: dict | None = None   # a joint program's cell: the padding its agent was built with (GridPadding as a dict)
     step_budget: int | None = None  # env steps per seed the run is planned for, fixed when it starts (`planned`)
 
     def __post_init__(self):

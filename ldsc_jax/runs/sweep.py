@@ -70,7 +70,7 @@ PRESETS = {
                          run=dataclasses.replace(QUICK_RUN, seeds=8, episodes=500, chunk_steps=1000, eval_every=25,
                                                  checkpoint_every=10),
                          episodes_per_map=(("tunnel", 700),), overrides=()),
-    # The paper's grid as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
+    # The paper's table as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
     # Point Maze evidence's [64, 64] DDPG networks and evaluation cadence, seeds never used for tuning,
     # every run its own process (two at once, one pinned to each core).
     "paper-cpu": SweepConfig(maps=PAPER_MAPS, methods=("ldsc", "dsc", "ddpg", "option_critic"),
