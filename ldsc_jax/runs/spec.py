@@ -39,11 +39,13 @@ class RunSpec:
     init_from: str | None = _option(None, "start with the options (learners, classifiers, values) of a previous "
                                     "run's checkpoint (its --out directory)", metavar="RUN")
     loggers: tuple[str, ...] = _option((), "also log to TensorBoard (event files in OUT/tensorboard/) or Weights & "
-                                       "Biases (OUT/wandb/; WANDB_MODE=offline works without a network); repeatable; kept on "
-                                       "--resume",
-                                       flag="--logger", metavar="{" + ",".join(LOGGERS) + "}")
+                                       "Biases (OUT/wandb/; WANDB_MODE=offline works without a network); "
+                                       "repeatable; kept on --resume", flag="--logger",
+                                       metavar="{" + ",".join(LOGGERS) + "}")
     padding: dict | None = None   # a joint program's cell: the padding its agent was built with (GridPadding as a dict)
-    step_budget: int | None = None  # env steps per seed the run is planned for, fixed when it starts (`planned`)
+    # The run's step budget when it started (`planned`), over which the agent stretches its
+    # exploration schedules unless its config names schedule_steps.
+    step_budget: int | None = None
 
     def __post_init__(self):
         # A list when read from config.json or given as repeated options (a name given twice counts once).
