@@ -1,5 +1,6 @@
 """Command-line programs: train/resume, the sweep's files and refusals, the benchmark."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -221,6 +222,7 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
         f.write(json.dumps({"chunk": 99, "seed": 0}) + "\n")
     shutil.copytree(tmp_path / "b", tmp_path / "c")
+    shutil.copytree(tmp_path / "b", tmp_path / "d")
     resumed = runs.run(config, spec, tmp_path / "b", resume=True, progress=False)
     assert resumed["final_eval"] == straight["final_eval"]
     assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
@@ -231,6 +233,22 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert inspect_mod.main([str(tmp_path / "c")]) == 0
     assert train_mod.main(["--out", str(tmp_path / "c"), "--resume", "--no-progress"]) == 0
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
+    # config.json keeps the agent's settings as given and the run's step budget beside them; a run
+    # whose settings hold the budget as schedule_steps (as earlier versions wrote) resumes the same.
+    saved = json.loads((straight_dir / "config.json").read_text())
+    assert saved["config"]["agent"]["schedule_steps"] is None and saved["run"]["step_budget"] == 4 * 60
+    _as_schedule_steps(tmp_path / "d")
+    assert train_mod.main(["--out", str(tmp_path / "d"), "--resume", "--no-progress"]) == 0
+    assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "d" / "episodes.jsonl").read_text()
+
+
+def _as_schedule_steps(run_dir):
+    """Rewrite a run's config.json and checkpoint metas as earlier versions wrote them: the step
+    budget as the agent's schedule_steps, no run.step_budget."""
+    for path in [run_dir / "config.json", *(run_dir / "checkpoints").glob("*/meta/metadata")]:
+        saved = json.loads(path.read_text())
+        saved["config"]["agent"]["schedule_steps"] = saved["run"].pop("step_budget")
+        path.write_text(json.dumps(saved))
 
 
 def sweep_args(sweep, out, grid=("--no-joint", "--jobs", "2")) -> list[str]:
@@ -460,6 +478,24 @@ def test_config_file_and_overrides_resolve(tmp_path):
     # Run format 2 saved one flat dict: the experiment's fields among the agent's.
     flat = {k: v for k, v in saved.items() if k != "agent"} | saved["agent"]
     assert config_io.config_from_dict(flat) == config_io.config_from_dict(saved)
+
+
+def test_train_and_sweep_take_the_run_options_from_runspec(tmp_path):
+    """Each option of a run is RunSpec's field: train parses it at RunSpec's default, the sweep
+    leaves it to its preset (None) unless given; both name it alike."""
+    from ldsc_jax.runs.spec import option_flag, run_options
+    names = [f.name for f in run_options()]
+    assert "padding" not in names and "step_budget" not in names and option_flag("base_seed") == "--seed"
+    defaults = vars(train_mod.parser().parse_args(["--out", "x"]))
+    assert {n: defaults[n] for n in names} == {f.name: (list(f.default) if n == "loggers" else f.default)
+                                               for n, f in zip(names, run_options())}
+    _, spec, _ = train_mod.run_settings(train_mod.parser().parse_args(
+        ["--out", str(tmp_path / "t"), "--map", "u_maze", "--seed", "3", "--episodes", "9", "--logger", "tensorboard",
+         "--logger", "tensorboard"]))
+    assert (spec.base_seed, spec.episodes, spec.loggers) == (3, 9, ("tensorboard",))
+    sweep = sweep_mod.parse_args(["--seed", "3", "--episodes", "9", "--out", str(tmp_path / "s")])[0]
+    assert sweep.run == dataclasses.replace(sweep_lib.PRESETS["quick"].run, base_seed=3, episodes=9)
+    assert sweep_lib.sweep_from_dict(sweep_lib.sweep_to_dict(sweep)) == sweep
 
 
 def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
