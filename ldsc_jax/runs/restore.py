@@ -40,14 +40,14 @@ def read_saved(path: Path, what: str, parse: Callable[[dict], T],
                fix: str = "start a new run in another --out") -> T:
     """`parse` of the versioned JSON file `path` (a run's or joint program's config.json, a sweep.json),
     or BadInput naming the file, what it should hold and the fix (unreadable, another format,
-    unknown or missing fields)."""
+    unknown, missing or bad fields)."""
     try:
         saved = json.loads(path.read_text())
         check_format(saved.get("format"), str(path))
         return parse(saved)
     except FormatError as err:
         raise BadInput(str(err)) from None
-    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
+    except (BadInput, OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
         raise BadInput(f"{path}: cannot read {what} ({err}); {fix}") from None
 
 
