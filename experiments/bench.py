@@ -14,7 +14,7 @@ DDPG steps, done between chunks). `train` and `joint` also count a step's ops, F
 of memory traffic in the compiled HLO (`ldsc_jax/hlo_stats.py`) and, on an H100 or H200,
 print the roofline of the measured step and the ops that move the most bytes.
 
-`joint`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
+`joint`: the cells (map, method) as one compiled program (`JointTrainer`) against each cell's
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
 `--variant` times the joint program again with other settings, `--profile` summarises a device trace of
 its chunk (events per stream and the kernels that take the most GPU time per step).
@@ -403,10 +403,10 @@ def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: 
     first that many cells on their own (the sum of all is then estimated from their mean).
     `hlo_path`: also write the joint program's HLO text there (gzipped)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-    from ldsc_jax.train import GridTrainer, make_train
+    from ldsc_jax.train import JointTrainer, make_train
 
     cells = [apply_overrides(ExperimentConfig(method=m, map=mp), overrides) for mp in maps for m in methods]
-    grid = GridTrainer(cells, seeds, chunk_steps=steps)
+    grid = JointTrainer(cells, seeds, chunk_steps=steps)
     rows = []
 
     def report(row):

@@ -29,7 +29,7 @@ from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.agents.ldsc import LDSC
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
-from ldsc_jax.agents.types import Agent, AgentState, GridPadding, Problem, StepInfo
+from ldsc_jax.agents.types import Agent, AgentState, JointPadding, Problem, StepInfo
 from ldsc_jax.programs import build_programs, programs_for
 from ldsc_jax.sharding import abstract, devices_for, to_host
 from ldsc_jax.tree import load_env_tree, resolve_tree_path
@@ -64,7 +64,7 @@ class Trainer:
     `schedule_steps` (None: they stay at DSC's scale)."""
 
     def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-                 padding: GridPadding | None = None, run_steps: int | None = None):
+                 padding: JointPadding | None = None, run_steps: int | None = None):
         env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics, padding=padding and padding.env)
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
         agent = build_agent(config, env, tree, padding, run_steps)
@@ -213,7 +213,7 @@ class Trainer:
                     xy=xy, option=option, subgoal=subgoal)
 
 
-class GridTrainer(Trainer):
+class JointTrainer(Trainer):
     """One compiled program for several (map, method, tree) cells of the LDSC family, `n_seeds`
     seeds each: element i is cell `element_cell[i]` with seed number `seed_numbers[i]`.
 
@@ -225,7 +225,7 @@ class GridTrainer(Trainer):
     their step budget (see `Trainer`)."""
 
     def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
-                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0,
+                 devices: int | None = None, padding: JointPadding | None = None, first_seed: int = 0,
                  run_steps: int | None = None):
         configs = list(configs)
         if not configs:
@@ -241,7 +241,7 @@ class GridTrainer(Trainer):
         trees = [load_env_tree(env, c.tree) if get_method(c.method).uses_tree else None for c, env in zip(configs, plain)]
         if padding is None:
             shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
-            padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
+            padding = JointPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
         agents = [build_agent(c, env, tree, padding, run_steps) for c, env, tree in zip(configs, envs, trees)]
@@ -257,7 +257,7 @@ class GridTrainer(Trainer):
 
 
 def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,
-                 devices: int | None, padding: GridPadding | None, run_steps: int | None = None) -> tuple:
+                 devices: int | None, padding: JointPadding | None, run_steps: int | None = None) -> tuple:
     """What a trainer's programs compute: its class, each (config, env) cell's settings with the
     contents of its map and tree files (a file edited in between gives a new key), the seed count,
     chunk length, device count, padding and step budget."""
@@ -273,7 +273,7 @@ def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds:
             run_steps)
 
 
-def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None,
+def build_agent(config: ExperimentConfig, env, tree, padding: JointPadding | None = None,
                 run_steps: int | None = None) -> Agent:
     """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic); `run_steps`:
     the run's step budget (see `Trainer`)."""
@@ -283,15 +283,15 @@ def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None
 
 
 def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-               padding: GridPadding | dict | None = None, run_steps: int | None = None) -> Trainer:
+               padding: JointPadding | dict | None = None, run_steps: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use); `padding`: the counts
-    of the joint program it was a cell of (`GridTrainer`), whose state it then reads and writes;
+    of the joint program it was a cell of (`JointTrainer`), whose state it then reads and writes;
     `run_steps`: the run's step budget (see `Trainer`)."""
     return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding), run_steps)
 
 
-def padding_from(padding: GridPadding | dict | None) -> GridPadding | None:
-    """A `GridPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
-    if padding is None or isinstance(padding, GridPadding):
+def padding_from(padding: JointPadding | dict | None) -> JointPadding | None:
+    """A `JointPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
+    if padding is None or isinstance(padding, JointPadding):
         return padding
-    return GridPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])
+    return JointPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])

@@ -23,7 +23,7 @@ from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.methods import get_method
-from ldsc_jax.agents.types import GridPadding, Problem, StepInfo
+from ldsc_jax.agents.types import JointPadding, Problem, StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.common import select
 from ldsc_jax.learners.types import SMDPTransition, Transition
@@ -151,7 +151,7 @@ class LDSC:
     """
 
     def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc",
-                 padding: GridPadding | None = None, run_steps: int | None = None):
+                 padding: JointPadding | None = None, run_steps: int | None = None):
         self.config, self.env, self.tree = config, env, tree
         # The run's step budget stretches the exploration schedules unless the config names its own.
         self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners(run_steps)

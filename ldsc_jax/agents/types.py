@@ -1,5 +1,5 @@
 """Types shared by every agent that the trainer drives: the per-step outputs, the protocol, and
-what differs between the agents of one joint program (`Problem`, padded to `GridPadding`)."""
+what differs between the agents of one joint program (`Problem`, padded to `JointPadding`)."""
 
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ class Agent(Protocol):
 
 
 @dataclasses.dataclass(frozen=True)
-class GridPadding:
+class JointPadding:
     """Common counts of a joint program's agents: the maps' (`env`), tasks and plans per task. In a padded
     agent every method has 1 + max_options option slots (DDPG uses only slot 0)."""
 

@@ -8,7 +8,7 @@ Modules: `spec` (RunSpec, BadInput), `loop` (one run into a folder: chunks, logs
 checkpoints, resume), `evaluation`, `restore` (a run's settings, checkpoints, transfer), `lock` (one writer per
 folder), `logs` (JSONL logs that survive crashes),
 `validation` (user input checked before any compile), `report` (option tables, tree values,
-figures), `grid` (several runs as one compiled program), `sweep` (a sweep's runs) and `table`
+figures), `joint` (several runs as one compiled program), `sweep` (a sweep's runs) and `table`
 (Table I from finished runs).
 """
 

@@ -42,7 +42,7 @@ class RunSpec:
                                        "Biases (OUT/wandb/; WANDB_MODE=offline works without a network); "
                                        "repeatable; kept on --resume", flag="--logger",
                                        metavar="{" + ",".join(LOGGERS) + "}")
-    padding: dict | None = None   # a joint program's cell: the padding its agent was built with (GridPadding as a dict)
+    padding: dict | None = None   # a joint program's cell: the padding its agent was built with (JointPadding as a dict)
     # The run's step budget when it started (`planned`), over which the agent stretches its
     # exploration schedules unless its config names schedule_steps.
     step_budget: int | None = None

@@ -1,5 +1,5 @@
 """Sweeps: every (map, method) pair as a run, all seeds of a run vmapped in one process; on the
-CPU the runs go side by side in worker processes, on a GPU jointly as one program (runs.grid).
+CPU the runs go side by side in worker processes, on a GPU jointly as one program (runs.joint).
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
@@ -32,7 +32,7 @@ from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
 from ldsc_jax.runs.logs import write_atomic
-from ldsc_jax.runs.grid import Cell, run_grid
+from ldsc_jax.runs.joint import Cell, run_joint
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
 from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag, run_options
@@ -59,7 +59,7 @@ class SweepConfig:
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
     joint: bool | None = None            # the ldsc/dsc/ddpg runs of equal settings trained jointly, as one
-                                         # compiled program (runs.grid; OUT/joint), instead of one program (and
+                                         # compiled program (runs.joint; OUT/joint), instead of one program (and
                                          # process) per run; None: decided at the start (`resolve_joint`), then kept
 
 
@@ -348,7 +348,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
         started = started_joint_configs(folder)
         members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, cells[i][0], cells[i][1]), d,
                         f"{Path(cells[i][0]).stem}/{cells[i][2]}") for i, d in zip(group, dirs)]
-        done = run_grid(members, run_spec(sweep, cells[group[0]][0]), folder,
+        done = run_joint(members, run_spec(sweep, cells[group[0]][0]), folder,
                         resume=resume and (folder / "config.json").exists(), progress=progress, devices=devices)
         summaries.update(zip(group, done))
     pending = []

@@ -1,4 +1,4 @@
-"""Several (map, method) runs of the LDSC family as one compiled program (`GridTrainer`).
+"""Several (map, method) runs of the LDSC family as one compiled program (`JointTrainer`).
 
 The grid trains into one folder (config.json, episodes.jsonl and evals.jsonl with one row or
 entry per element, summary.json, checkpoints/) with the loop of `runs.loop`, so it resumes
@@ -28,7 +28,7 @@ from ldsc_jax.runs.loop import Job, RunContext, interrupt_signals, run_job
 from ldsc_jax.runs.restore import has_checkpoint
 from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.sharding import is_primary_process
-from ldsc_jax.train import GridTrainer
+from ldsc_jax.train import JointTrainer
 
 ELEMENT_LISTS = ("episodes", "success_rate", "steps", "episode_return")   # per-element lists of an evaluation row
 
@@ -41,7 +41,7 @@ class Cell(NamedTuple):
     desc: str
 
 
-def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+def run_joint(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
              devices: int | None = None, stop_after_chunks: int | None = None) -> list[dict[str, Any]] | None:
     """Train `cells` (`spec.seeds` seeds each) as one program into `out`, then write every cell's
     run folder; returns the cells' summaries (None if stopped by `stop_after_chunks`). The
@@ -53,7 +53,7 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
         raise ValueError("the cells' step budgets differ (their time limits or episodes); a grid shares one "
                          "(run them as separate grids, or give schedule_steps)")
     spec = spec.planned(configs[0])
-    trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices, run_steps=spec.step_budget)
+    trainer = JointTrainer(configs, spec.seeds, spec.chunk_steps, devices, run_steps=spec.step_budget)
     padding = dataclasses.asdict(trainer.padding)
     settings = {"cells": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
                 "padding": padding, "run": dataclasses.asdict(spec)}
@@ -106,7 +106,7 @@ class CellLoggers:
     """A grid's loggers: each cell's own `RunLoggers` in its run folder, fed with its own
     episodes (its seeds numbered from 0) and evaluations, as a run of its own would be."""
 
-    def __init__(self, names, trainer: GridTrainer, cells: list[Cell], settings: list[dict]):
+    def __init__(self, names, trainer: JointTrainer, cells: list[Cell], settings: list[dict]):
         self.trainer = trainer
         self.cells = [RunLoggers(names, cell.run_dir, s, cell.desc) for cell, s in zip(cells, settings)]
         self.names = tuple(names)
@@ -138,7 +138,7 @@ class CellLoggers:
             logger.close()
 
 
-def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
+def write_cell(trainer: JointTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
                run_dir: Path, spec: RunSpec) -> dict[str, Any]:
     """Cell `c`'s run folder from the finished grid in `grid_dir`; returns its summary."""
     rows = trainer.cell_elements[c]

@@ -10,7 +10,7 @@ import pytest
 import envs_mjx
 from envs_mjx.point_robot import PARKED
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-from ldsc_jax.train import GridTrainer
+from ldsc_jax.train import JointTrainer
 from tests.test_envs import waypoint_run
 
 TINY = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16", "gestation=1",
@@ -32,8 +32,8 @@ def grids():
     """The whole grid, and a grid of the same shape holding only key_room/ldsc (every cell that
     cell), each trained CHUNKS chunks (options get created: gestation 1)."""
     out = {}
-    full = GridTrainer([cell(*c) for c in CELLS], SEEDS, chunk_steps=CHUNK)
-    alone = GridTrainer([cell(*CELLS[0])] * len(CELLS), SEEDS, chunk_steps=CHUNK, padding=full.padding)
+    full = JointTrainer([cell(*c) for c in CELLS], SEEDS, chunk_steps=CHUNK)
+    alone = JointTrainer([cell(*CELLS[0])] * len(CELLS), SEEDS, chunk_steps=CHUNK, padding=full.padding)
     for name, trainer in (("full", full), ("alone", alone)):
         state, logs = trainer.init(jax.random.PRNGKey(0)), []
         for _ in range(CHUNKS):
@@ -97,17 +97,17 @@ def test_methods_are_data_in_one_program(grids):
 
 def test_grid_refuses_cells_it_cannot_batch():
     with pytest.raises(ValueError, match="own agent"):
-        GridTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
+        JointTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
     other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
     with pytest.raises(ValueError, match="different agent or physics settings"):
-        GridTrainer([cell("key_room", "ldsc"), other], 1)
+        JointTrainer([cell("key_room", "ldsc"), other], 1)
     with pytest.raises(ValueError, match="different agent or physics settings"):
-        GridTrainer([cell("key_room", "ldsc"), apply_overrides(cell("key_room", "dsc"), ("physics.frame_skip=10",))], 1)
+        JointTrainer([cell("key_room", "ldsc"), apply_overrides(cell("key_room", "dsc"), ("physics.frame_skip=10",))], 1)
 
 
 def grid_cells(out):
     """key_room/ldsc and far_key/dsc, the latter with half the episode length (it finishes first)."""
-    from ldsc_jax.runs.grid import Cell
+    from ldsc_jax.runs.joint import Cell
     # schedule_steps given: the cells' exploration schedules would otherwise follow their own budgets
     return [Cell(cell(*c, t, "schedule_steps=2000"), out / c[0] / c[1], f"{c[0]}/{c[1]}")
             for c, t in zip(CELLS[:2], (60, 30))]
@@ -121,10 +121,10 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     chunks and resumed, every cell's logs, summary and checkpointed state are the same; a cell
     folder reads back as a run (its padding in its settings) and a lost one is rewritten."""
     from ldsc_jax import runs
-    from ldsc_jax.runs.grid import run_grid
+    from ldsc_jax.runs.joint import run_joint
     spec = runs.RunSpec(**GRID_SPEC, loggers=("tensorboard",))
-    straight = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", progress=False)
-    assert run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
+    straight = run_joint(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", progress=False)
+    assert run_joint(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
                     stop_after_chunks=2) is None
     assert not (tmp_path / "b" / "key_room" / "ldsc" / "summary.json").exists()
     # A resumed sweep rebuilds the grid's cells from the settings the grid started with.
@@ -132,7 +132,7 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     started = started_joint_configs(tmp_path / "b" / "grid")
     assert list(started) == [f"{m}/{k}" for m, k in CELLS[:2]]
     assert list(started.values()) == [c.config for c in grid_cells(tmp_path / "b")]
-    resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
+    resumed = run_joint(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
     strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "joint")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]
     assert [s["method"] for s in straight] == ["ldsc", "dsc"] and straight[0]["seeds"] == 2
@@ -159,7 +159,7 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     lost = tmp_path / "a" / "far_key" / "dsc"
     before = (lost / "episodes.jsonl").read_text()
     (lost / "summary.json").unlink(), (lost / "episodes.jsonl").unlink()
-    again = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
+    again = run_joint(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
     assert strip(again[1]) == strip(straight[1]) and (lost / "episodes.jsonl").read_text() == before
     # So is one whose grid's final checkpoint was damaged meanwhile: the grid moves that checkpoint
     # aside and trains again from the newest intact one, to the same cell runs.
@@ -169,7 +169,7 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     final = max(Checkpoints(grid_dir / "checkpoints").all_steps())
     cut_in_half(grid_dir / "checkpoints" / str(final))
     (lost / "summary.json").unlink()
-    again = run_grid(grid_cells(tmp_path / "a"), spec, grid_dir, resume=True, progress=False)
+    again = run_joint(grid_cells(tmp_path / "a"), spec, grid_dir, resume=True, progress=False)
     assert [strip(s) for s in again] == [strip(s) for s in straight] and (lost / "episodes.jsonl").read_text() == before
     assert (grid_dir / "checkpoints-damaged" / str(final)).is_dir()
     assert Checkpoints(grid_dir / "checkpoints").restore_meta(final)["chunk"] == final   # saved again
