@@ -29,7 +29,7 @@ from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.agents.ldsc import LDSC
 from ldsc_jax.agents.methods import get_method
 from ldsc_jax.agents.option_critic import OptionCritic
-from ldsc_jax.agents.types import Agent, AgentState, GridPadding, Problem, StepInfo
+from ldsc_jax.agents.types import Agent, AgentState, JointPadding, Problem, StepInfo
 from ldsc_jax.programs import build_programs, programs_for
 from ldsc_jax.sharding import abstract, devices_for, to_host
 from ldsc_jax.tree import load_env_tree, resolve_tree_path
@@ -59,16 +59,18 @@ class Trainer:
     """The compiled programs of one (config, n_seeds, devices): `init`, `train_chunk`, `evaluate`.
 
     `devices`: how many devices share the seeds (None: every device; fewer when that count
-    does not divide n_seeds, see `sharding.devices_for`)."""
+    does not divide n_seeds, see `sharding.devices_for`). `run_steps`: the run's step budget
+    per seed, over which the agent stretches its exploration schedules unless its config names
+    `schedule_steps` (None: they stay at DSC's scale)."""
 
     def __init__(self, config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-                 padding: GridPadding | None = None):
+                 padding: JointPadding | None = None, run_steps: int | None = None):
         env = envs_mjx.make(config.map, time_limit=config.time_limit, physics=config.physics, padding=padding and padding.env)
         tree = load_env_tree(env, config.tree) if get_method(config.method).uses_tree else None
-        agent = build_agent(config, env, tree, padding)
-        self.padding = padding
+        agent = build_agent(config, env, tree, padding, run_steps)
+        self.padding, self.run_steps = padding, run_steps
         self._setup(config, env, tree, agent, [agent.problem] * n_seeds, np.arange(n_seeds), chunk_steps, devices,
-                    programs_key(type(self), [(config, env)], n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), [(config, env)], n_seeds, chunk_steps, devices, padding, run_steps))
 
     def _setup(self, config: ExperimentConfig, env, tree, agent: Agent, problems: list, seeds: np.ndarray,
                chunk_steps: int, devices: int | None, key: tuple) -> None:
@@ -140,7 +142,7 @@ class Trainer:
     def train_chunk(self, state: AgentState, active: np.ndarray | None = None) -> tuple[AgentState, EpisodeLog]:
         """Advance every seed `chunk_steps` env steps, then do any pending structural work.
         `active` [seeds] bool: only those seeds advance, the others stay as they were (their
-        episodes still appear in the log; a grid's finished cells)."""
+        episodes still appear in the log; a joint program's finished cells)."""
         state = self.shard(state)
         start_steps, start_episodes = to_host((state.env_steps, state.episodes))
         if active is None:
@@ -211,51 +213,54 @@ class Trainer:
                     xy=xy, option=option, subgoal=subgoal)
 
 
-class GridTrainer(Trainer):
+class JointTrainer(Trainer):
     """One compiled program for several (map, method, tree) cells of the LDSC family, `n_seeds`
     seeds each: element i is cell `element_cell[i]` with seed number `seed_numbers[i]`.
 
     Maps, methods and trees are data (`LDSC.bind`): every cell is padded to `padding` (by
-    default the smallest that covers them), so the grid has one shape whatever its cells. An
+    default the smallest that covers them), so the joint program has one shape whatever its cells. An
     element's random streams come from its own seed number alone, so its results do not depend
     on what else the batch holds, given the same padding. The cells must share one agent config
-    (`ExperimentConfig.agent`, including `schedule_steps`) and one physics (`ExperimentConfig.physics`)."""
+    (`ExperimentConfig.agent`) and one physics (`ExperimentConfig.physics`); `run_steps` is
+    their step budget (see `Trainer`)."""
 
     def __init__(self, configs: list[ExperimentConfig], n_seeds: int, chunk_steps: int = 1000,
-                 devices: int | None = None, padding: GridPadding | None = None, first_seed: int = 0):
+                 devices: int | None = None, padding: JointPadding | None = None, first_seed: int = 0,
+                 run_steps: int | None = None):
         configs = list(configs)
         if not configs:
-            raise ValueError("a grid needs at least one cell")
+            raise ValueError("a joint program needs at least one cell")
         for c in configs:
-            if not get_method(c.method).skill_chaining:
-                raise ValueError(f"method {c.method!r} has its own agent: it cannot join a grid of the LDSC family")
+            if not get_method(c.method).ldsc_agent:
+                raise ValueError(f"method {c.method!r} has its own agent: it cannot join a joint program of the LDSC family")
             if c.agent != configs[0].agent or c.physics != configs[0].physics:
                 raise ValueError(f"the cells {configs[0].map}/{configs[0].method} and {c.map}/{c.method} have different "
-                                 "agent or physics settings; a grid shares one (run them as separate grids)")
+                                 "agent or physics settings; a joint program shares one (run them as separate ones)")
         specs = [envs_mjx.load_spec(c.map) for c in configs]
         plain = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics) for c in configs]
         trees = [load_env_tree(env, c.tree) if get_method(c.method).uses_tree else None for c, env in zip(configs, plain)]
         if padding is None:
             shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
-            padding = GridPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
+            padding = JointPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
-        agents = [build_agent(c, env, tree, padding) for c, env, tree in zip(configs, envs, trees)]
-        self.cells, self.padding, self.cell_agents = configs, padding, agents
+        agents = [build_agent(c, env, tree, padding, run_steps) for c, env, tree in zip(configs, envs, trees)]
+        self.cells, self.padding, self.cell_agents, self.run_steps = configs, padding, agents, run_steps
         self.element_cell = np.repeat(np.arange(len(configs)), n_seeds)
         # [cells, n_seeds] the elements of each cell, in its own seed order
         self.cell_elements = np.arange(len(configs) * n_seeds).reshape(len(configs), n_seeds)
         seeds = first_seed + np.tile(np.arange(n_seeds), len(configs))
         self._setup(configs[0], envs[0], trees[0], agents[0], [agents[c].problem for c in self.element_cell],
                     seeds, chunk_steps, devices,
-                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding))
+                    programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding,
+                                 run_steps))
 
 
 def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,
-                 devices: int | None, padding: GridPadding | None) -> tuple:
+                 devices: int | None, padding: JointPadding | None, run_steps: int | None = None) -> tuple:
     """What a trainer's programs compute: its class, each (config, env) cell's settings with the
     contents of its map and tree files (a file edited in between gives a new key), the seed count,
-    chunk length, device count and padding."""
+    chunk length, device count, padding and step budget."""
     digest = lambda path: hashlib.sha1(Path(path).read_bytes()).hexdigest()
     keys = []
     for c, env in cells:
@@ -264,25 +269,29 @@ def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds:
             files.append(digest(resolve_tree_path(c.tree, env.name)))
         keys.append((json.dumps(config_to_dict(c), sort_keys=True, default=str), *files))
     return (kind.__qualname__, tuple(keys), n_seeds, chunk_steps, devices,
-            None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str))
+            None if padding is None else json.dumps(dataclasses.asdict(padding), sort_keys=True, default=str),
+            run_steps)
 
 
-def build_agent(config: ExperimentConfig, env, tree, padding: GridPadding | None = None) -> Agent:
-    """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic)."""
-    if get_method(config.method).skill_chaining:
-        return LDSC(config.agent, env, tree, config.method, padding)
+def build_agent(config: ExperimentConfig, env, tree, padding: JointPadding | None = None,
+                run_steps: int | None = None) -> Agent:
+    """The agent of `config`'s method on `env` (LDSC's machinery, or Option-Critic); `run_steps`:
+    the run's step budget (see `Trainer`)."""
+    if get_method(config.method).ldsc_agent:
+        return LDSC(config.agent, env, tree, config.method, padding, run_steps)
     return OptionCritic(config.option_critic, env)
 
 
 def make_train(config: ExperimentConfig, n_seeds: int, chunk_steps: int = 1000, devices: int | None = None,
-               padding: GridPadding | dict | None = None) -> Trainer:
+               padding: JointPadding | dict | None = None, run_steps: int | None = None) -> Trainer:
     """Build the trainer of a configuration (compiles lazily on first use); `padding`: the counts
-    of the grid it was a cell of (`GridTrainer`), whose state it then reads and writes."""
-    return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding))
+    of the joint program it was a cell of (`JointTrainer`), whose state it then reads and writes;
+    `run_steps`: the run's step budget (see `Trainer`)."""
+    return Trainer(config, n_seeds, chunk_steps, devices, padding_from(padding), run_steps)
 
 
-def padding_from(padding: GridPadding | dict | None) -> GridPadding | None:
-    """A `GridPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
-    if padding is None or isinstance(padding, GridPadding):
+def padding_from(padding: JointPadding | dict | None) -> JointPadding | None:
+    """A `JointPadding`, from itself or its `dataclasses.asdict` form (as run settings keep it)."""
+    if padding is None or isinstance(padding, JointPadding):
         return padding
-    return GridPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])
+    return JointPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"])

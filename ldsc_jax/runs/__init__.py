@@ -8,7 +8,8 @@ Modules: `spec` (RunSpec, BadInput), `loop` (one run into a folder: chunks, logs
 checkpoints, resume), `evaluation`, `restore` (a run's settings, checkpoints, transfer), `lock` (one writer per
 folder), `logs` (JSONL logs that survive crashes),
 `validation` (user input checked before any compile), `report` (option tables, tree values,
-figures), `grid` (several runs as one compiled program) and `sweep` (a grid of runs and Table I).
+figures), `joint` (several runs as one compiled program), `sweep` (a sweep's runs) and `table`
+(Table I from finished runs).
 """
 
 from ldsc_jax.runs.evaluation import evaluate
@@ -16,9 +17,9 @@ from ldsc_jax.runs.loop import Interrupted, RunDied, RunWriteError, interrupted_
 from ldsc_jax.runs.restore import (check_checkpoint, check_init_from, init_from, load, load_run_config,
                                    load_trainer, restore_state, resume_settings)
 from ldsc_jax.runs.loggers import RunLoggers, check_loggers
-from ldsc_jax.runs.spec import EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import EXIT_BAD_INPUT, LOGGERS, BadInput, RunSpec
 from ldsc_jax.runs.validation import resolve_devices, validate_config
 
 __all__ = ["BadInput", "EXIT_BAD_INPUT", "Interrupted", "LOGGERS", "RunDied", "RunLoggers", "RunSpec", "RunWriteError", "interrupted_line", "is_fresh", "check_checkpoint", "check_init_from", "check_loggers", "evaluate", "init_from",
            "load", "load_run_config", "load_trainer", "resolve_devices", "restore_state", "resume_settings", "run",
-           "validate_config", "with_schedule_budget"]
+           "validate_config"]

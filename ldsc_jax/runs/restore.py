@@ -12,7 +12,7 @@ from typing import Any, Callable, Sequence, TypeVar
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict, config_to_dict
 from ldsc_jax.checkpoint import (Checkpoints, DamagedCheckpointError, FormatError, check_format, damaged_message,
                                  read_run_config, short_reason)
-from ldsc_jax.runs.spec import BadInput, RunSpec
+from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag
 from ldsc_jax.train import Trainer, make_train
 from ldsc_jax.transfer import TransferError, check_transfer, graft_options
 
@@ -38,16 +38,16 @@ def check_checkpoint(path: Path, flag: str) -> None:
 
 def read_saved(path: Path, what: str, parse: Callable[[dict], T],
                fix: str = "start a new run in another --out") -> T:
-    """`parse` of the versioned JSON file `path` (a run's or grid's config.json, a sweep.json),
+    """`parse` of the versioned JSON file `path` (a run's or joint program's config.json, a sweep.json),
     or BadInput naming the file, what it should hold and the fix (unreadable, another format,
-    unknown or missing fields)."""
+    unknown, missing or bad fields)."""
     try:
         saved = json.loads(path.read_text())
         check_format(saved.get("format"), str(path))
         return parse(saved)
     except FormatError as err:
         raise BadInput(str(err)) from None
-    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
+    except (BadInput, OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
         raise BadInput(f"{path}: cannot read {what} ({err}); {fix}") from None
 
 
@@ -76,7 +76,7 @@ def resume_settings(out: Path, given: dict[str, Any], overrides: Sequence[str] =
         value = tuple(value) if isinstance(saved, tuple) else value
         if value == saved:
             continue
-        flag = "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
+        flag = option_flag(name)
         if name in EXTENDABLE and value > saved:
             extended[name] = value
             notes.append(f"{out}: {flag} {value}: the run goes on from its last checkpoint to the larger budget "
@@ -90,7 +90,7 @@ def resume_settings(out: Path, given: dict[str, Any], overrides: Sequence[str] =
     if refused:
         raise BadInput(f"{out}: a resumed run keeps the settings it started with, but got {'; '.join(refused)}; "
                        "start a new run in another --out for other settings (a resume may only raise "
-                       f"{' and '.join('--' + n.replace('_', '-') for n in EXTENDABLE)})")
+                       f"{' and '.join(option_flag(n) for n in EXTENDABLE)})")
     return config, dataclasses.replace(spec, **extended), notes
 
 
@@ -115,8 +115,14 @@ def load_trainer(path: Path, step: int | None = None) -> tuple[Trainer, dict]:
         meta = ckpt.restore_meta(step)
     finally:
         ckpt.close()
-    config = read_run_config(meta, str(checkpoint_dir(path)))
-    return make_train(config, meta["run"]["seeds"], meta["run"]["chunk_steps"], padding=meta["run"].get("padding")), meta
+    return trainer_of(meta, str(checkpoint_dir(path))), meta
+
+
+def trainer_of(meta: dict, where: str) -> Trainer:
+    """The trainer of the run whose checkpoint meta is `meta` (read from `where`)."""
+    run = meta["run"]
+    return make_train(read_run_config(meta, where), run["seeds"], run["chunk_steps"], padding=run.get("padding"),
+                      run_steps=run.get("step_budget"))
 
 
 def restore_state(trainer: Trainer, path: Path, step: int | None = None):
@@ -142,8 +148,7 @@ def load(path: Path, step: int | None = None):
         for candidate in sorted(ckpt.all_steps(), reverse=True):
             try:
                 meta = ckpt.restore_meta(candidate)
-                trainer = make_train(read_run_config(meta, str(checkpoint_dir(path))), meta["run"]["seeds"],
-                                     meta["run"]["chunk_steps"], padding=meta["run"].get("padding"))
+                trainer = trainer_of(meta, str(checkpoint_dir(path)))
                 state, meta = ckpt.restore(trainer.abstract_state(), candidate)
             except FormatError:
                 raise

@@ -1,4 +1,4 @@
-"""Several (map, method) runs of the LDSC family as one compiled program (`GridTrainer`).
+"""Several (map, method) runs of the LDSC family as one compiled program (`JointTrainer`).
 
 The grid trains into one folder (config.json, episodes.jsonl and evals.jsonl with one row or
 entry per element, summary.json, checkpoints/) with the loop of `runs.loop`, so it resumes
@@ -24,11 +24,11 @@ from ldsc_jax.agents.config import ExperimentConfig, config_to_dict
 from ldsc_jax.checkpoint import RUN_FORMAT, Checkpoints, DamagedCheckpointError, run_meta
 from ldsc_jax.runs import logs
 from ldsc_jax.runs.loggers import RunLoggers, forget
-from ldsc_jax.runs.loop import Job, interrupt_signals, run_job
+from ldsc_jax.runs.loop import Job, RunContext, interrupt_signals, run_job
 from ldsc_jax.runs.restore import has_checkpoint
-from ldsc_jax.runs.spec import BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import BadInput, RunSpec
 from ldsc_jax.sharding import is_primary_process
-from ldsc_jax.train import GridTrainer
+from ldsc_jax.train import JointTrainer
 
 ELEMENT_LISTS = ("episodes", "success_rate", "steps", "episode_return")   # per-element lists of an evaluation row
 
@@ -41,20 +41,26 @@ class Cell(NamedTuple):
     desc: str
 
 
-def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
+def run_joint(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, progress: bool = True,
              devices: int | None = None, stop_after_chunks: int | None = None) -> list[dict[str, Any]] | None:
     """Train `cells` (`spec.seeds` seeds each) as one program into `out`, then write every cell's
     run folder; returns the cells' summaries (None if stopped by `stop_after_chunks`). The
     caller holds the lock of the folder `out` lies in (a sweep's)."""
-    configs = [with_schedule_budget(c.config, spec) for c in cells]
-    trainer = GridTrainer(configs, spec.seeds, spec.chunk_steps, devices)
+    configs = [c.config for c in cells]
+    # Each cell's step budget; their exploration schedules must agree (equal budgets, or schedule_steps given).
+    budgets = [spec.planned(c).step_budget for c in configs]
+    if len({c.agent.schedule_length(b) for c, b in zip(configs, budgets)}) > 1:
+        raise ValueError("the cells' step budgets differ (their time limits or episodes); a grid shares one "
+                         "(run them as separate grids, or give schedule_steps)")
+    spec = spec.planned(configs[0])
+    trainer = JointTrainer(configs, spec.seeds, spec.chunk_steps, devices, run_steps=spec.step_budget)
     padding = dataclasses.asdict(trainer.padding)
-    settings = {"grid": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
+    settings = {"cells": [dict(config=config_to_dict(c), run_dir=str(cell.run_dir)) for c, cell in zip(configs, cells)],
                 "padding": padding, "run": dataclasses.asdict(spec)}
-    cell_spec = dataclasses.replace(spec, padding=padding)
-    cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(cell_spec)} for c in configs]
+    cell_specs = [dataclasses.replace(spec, padding=padding, step_budget=b) for b in budgets]
+    cell_settings = [{"config": config_to_dict(c), "run": dataclasses.asdict(s)} for c, s in zip(configs, cell_specs)]
     job = Job(trainer, settings, lambda chunk, wall: dict(format=RUN_FORMAT, **settings, chunk=chunk, wall_s=wall),
-              map="grid", method="grid",
+              map="joint", method="joint",
               loggers=lambda names, _out, _settings, _name: CellLoggers(names, trainer, cells, cell_settings),
               groups=trainer.element_cell)
     trained = (out / "summary.json").exists()
@@ -65,11 +71,11 @@ def run_grid(cells: list[Cell], spec: RunSpec, out: Path, resume: bool = False, 
         out.mkdir(parents=True, exist_ok=True)
         resuming = resume and has_checkpoint(out / "checkpoints")
         with interrupt_signals() as signals:
-            summary = run_job(job, spec, out, resume, resuming, None, progress, stop_after_chunks, "grid", signals,
-                              None)
+            summary = run_job(job, spec, RunContext(out, signals, resume, resuming, progress=progress,
+                                                    stop_after_chunks=stop_after_chunks, desc="joint"))
         if summary.get("interrupted"):
             return None
-    return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_spec)
+    return [write_cell(trainer, job.final_state, summary, out, c, configs[c], cells[c].run_dir, cell_specs[c])
             for c in range(len(cells))]
 
 
@@ -100,7 +106,7 @@ class CellLoggers:
     """A grid's loggers: each cell's own `RunLoggers` in its run folder, fed with its own
     episodes (its seeds numbered from 0) and evaluations, as a run of its own would be."""
 
-    def __init__(self, names, trainer: GridTrainer, cells: list[Cell], settings: list[dict]):
+    def __init__(self, names, trainer: JointTrainer, cells: list[Cell], settings: list[dict]):
         self.trainer = trainer
         self.cells = [RunLoggers(names, cell.run_dir, s, cell.desc) for cell, s in zip(cells, settings)]
         self.names = tuple(names)
@@ -132,7 +138,7 @@ class CellLoggers:
             logger.close()
 
 
-def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
+def write_cell(trainer: JointTrainer, state, summary: dict, grid_dir: Path, c: int, config: ExperimentConfig,
                run_dir: Path, spec: RunSpec) -> dict[str, Any]:
     """Cell `c`'s run folder from the finished grid in `grid_dir`; returns its summary."""
     rows = trainer.cell_elements[c]
@@ -141,7 +147,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     run_dir.mkdir(parents=True, exist_ok=True)
     chunks = summary["finished_groups"][str(c)]          # where the cell reached its budget and stopped
     own = dict({k: v for k, v in summary.items() if k not in ("env_steps_per_element", "finished_groups")},
-               map=Path(config.map).stem, method=config.method, seeds=len(rows), grid=str(grid_dir), chunks=chunks,
+               map=Path(config.map).stem, method=config.method, seeds=len(rows), joint=str(grid_dir), chunks=chunks,
                env_steps_per_seed=summary["env_steps_per_element"][rows[0]],
                episodes_per_seed=pick(summary["episodes_per_seed"]),
                frozen_seeds={str(local[int(e)]): chunk for e, chunk in summary["frozen_seeds"].items()
@@ -155,7 +161,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
     ckpt = Checkpoints(run_dir / "checkpoints")
     try:
         ckpt.save(chunks, cell_state, run_meta(config, dataclasses.asdict(spec), chunks, summary["train_wall_s"])
-                  | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "grid": str(grid_dir)})
+                  | {"compile_s": summary["compile_s"], "frozen_seeds": own["frozen_seeds"], "joint": str(grid_dir)})
     finally:
         ckpt.close()
     episodes = _cell_rows(logs.read_rows(grid_dir / "episodes.jsonl"), rows)
@@ -163,7 +169,7 @@ def write_cell(trainer: GridTrainer, state, summary: dict, grid_dir: Path, c: in
              if r["chunk"] <= chunks]
     logs.write_atomic(run_dir / "config.json", json.dumps(
         {"format": RUN_FORMAT, "config": config_to_dict(config), "run": dataclasses.asdict(spec),
-         "grid": str(grid_dir)}, indent=2))
+         "joint": str(grid_dir)}, indent=2))
     logs.write_atomic(run_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in episodes))
     logs.write_atomic(run_dir / "evals.jsonl", "".join(json.dumps(r) + "\n" for r in evals))
     logs.write_atomic(run_dir / "summary.json", json.dumps(own, indent=2))   # last: the folder is complete

@@ -10,8 +10,7 @@ import pytest
 import envs_mjx
 from envs_mjx.point_robot import PARKED
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-from ldsc_jax.runs.spec import with_schedule_budget
-from ldsc_jax.train import GridTrainer
+from ldsc_jax.train import JointTrainer
 from tests.test_envs import waypoint_run
 
 TINY = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16", "gestation=1",
@@ -33,8 +32,8 @@ def grids():
     """The whole grid, and a grid of the same shape holding only key_room/ldsc (every cell that
     cell), each trained CHUNKS chunks (options get created: gestation 1)."""
     out = {}
-    full = GridTrainer([cell(*c) for c in CELLS], SEEDS, chunk_steps=CHUNK)
-    alone = GridTrainer([cell(*CELLS[0])] * len(CELLS), SEEDS, chunk_steps=CHUNK, padding=full.padding)
+    full = JointTrainer([cell(*c) for c in CELLS], SEEDS, chunk_steps=CHUNK)
+    alone = JointTrainer([cell(*CELLS[0])] * len(CELLS), SEEDS, chunk_steps=CHUNK, padding=full.padding)
     for name, trainer in (("full", full), ("alone", alone)):
         state, logs = trainer.init(jax.random.PRNGKey(0)), []
         for _ in range(CHUNKS):
@@ -98,17 +97,17 @@ def test_methods_are_data_in_one_program(grids):
 
 def test_grid_refuses_cells_it_cannot_batch():
     with pytest.raises(ValueError, match="own agent"):
-        GridTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
+        JointTrainer([cell("key_room", "ldsc"), cell("key_room", "option_critic")], 1)
     other = apply_overrides(cell("key_room", "dsc"), ("gestation=2",))
     with pytest.raises(ValueError, match="different agent or physics settings"):
-        GridTrainer([cell("key_room", "ldsc"), other], 1)
+        JointTrainer([cell("key_room", "ldsc"), other], 1)
     with pytest.raises(ValueError, match="different agent or physics settings"):
-        GridTrainer([cell("key_room", "ldsc"), apply_overrides(cell("key_room", "dsc"), ("physics.frame_skip=10",))], 1)
+        JointTrainer([cell("key_room", "ldsc"), apply_overrides(cell("key_room", "dsc"), ("physics.frame_skip=10",))], 1)
 
 
 def grid_cells(out):
     """key_room/ldsc and far_key/dsc, the latter with half the episode length (it finishes first)."""
-    from ldsc_jax.runs.grid import Cell
+    from ldsc_jax.runs.joint import Cell
     # schedule_steps given: the cells' exploration schedules would otherwise follow their own budgets
     return [Cell(cell(*c, t, "schedule_steps=2000"), out / c[0] / c[1], f"{c[0]}/{c[1]}")
             for c, t in zip(CELLS[:2], (60, 30))]
@@ -122,19 +121,19 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     chunks and resumed, every cell's logs, summary and checkpointed state are the same; a cell
     folder reads back as a run (its padding in its settings) and a lost one is rewritten."""
     from ldsc_jax import runs
-    from ldsc_jax.runs.grid import run_grid
+    from ldsc_jax.runs.joint import run_joint
     spec = runs.RunSpec(**GRID_SPEC, loggers=("tensorboard",))
-    straight = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", progress=False)
-    assert run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
+    straight = run_joint(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", progress=False)
+    assert run_joint(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", progress=False,
                     stop_after_chunks=2) is None
     assert not (tmp_path / "b" / "key_room" / "ldsc" / "summary.json").exists()
     # A resumed sweep rebuilds the grid's cells from the settings the grid started with.
-    from ldsc_jax.runs.sweep import started_grid_configs
-    started = started_grid_configs(tmp_path / "b" / "grid")
+    from ldsc_jax.runs.sweep import started_joint_configs
+    started = started_joint_configs(tmp_path / "b" / "grid")
     assert list(started) == [f"{m}/{k}" for m, k in CELLS[:2]]
-    assert list(started.values()) == [with_schedule_budget(c.config, spec) for c in grid_cells(tmp_path / "b")]
-    resumed = run_grid(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
-    strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "grid")}
+    assert list(started.values()) == [c.config for c in grid_cells(tmp_path / "b")]
+    resumed = run_joint(grid_cells(tmp_path / "b"), spec, tmp_path / "b" / "grid", resume=True, progress=False)
+    strip = lambda s: {k: v for k, v in s.items() if k not in ("train_wall_s", "compile_s", "joint")}
     assert [strip(s) for s in resumed] == [strip(s) for s in straight]
     assert [s["method"] for s in straight] == ["ldsc", "dsc"] and straight[0]["seeds"] == 2
     # Each cell stops where its own budget is reached, as a run of its own would.
@@ -160,7 +159,7 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     lost = tmp_path / "a" / "far_key" / "dsc"
     before = (lost / "episodes.jsonl").read_text()
     (lost / "summary.json").unlink(), (lost / "episodes.jsonl").unlink()
-    again = run_grid(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
+    again = run_joint(grid_cells(tmp_path / "a"), spec, tmp_path / "a" / "grid", resume=True, progress=False)
     assert strip(again[1]) == strip(straight[1]) and (lost / "episodes.jsonl").read_text() == before
     # So is one whose grid's final checkpoint was damaged meanwhile: the grid moves that checkpoint
     # aside and trains again from the newest intact one, to the same cell runs.
@@ -170,37 +169,41 @@ def test_an_interrupted_grid_resumes_to_the_same_cell_runs(tmp_path):
     final = max(Checkpoints(grid_dir / "checkpoints").all_steps())
     cut_in_half(grid_dir / "checkpoints" / str(final))
     (lost / "summary.json").unlink()
-    again = run_grid(grid_cells(tmp_path / "a"), spec, grid_dir, resume=True, progress=False)
+    again = run_joint(grid_cells(tmp_path / "a"), spec, grid_dir, resume=True, progress=False)
     assert [strip(s) for s in again] == [strip(s) for s in straight] and (lost / "episodes.jsonl").read_text() == before
     assert (grid_dir / "checkpoints-damaged" / str(final)).is_dir()
     assert Checkpoints(grid_dir / "checkpoints").restore_meta(final)["chunk"] == final   # saved again
     assert (grid_dir / "summary.json").exists()
 
 
-def test_sweeps_group_the_ldsc_family_into_grid_programs():
+def test_sweeps_group_the_ldsc_family_into_joint_programs(tmp_path):
     from ldsc_jax.runs import sweep as sweep_lib
     quick = sweep_lib.PRESETS["quick"]
-    assert quick.grid is None and sweep_lib.grid_groups(quick) == []          # undecided
-    assert sweep_lib.resolve_grid(quick, jobs=1).grid is True and sweep_lib.resolve_grid(quick, jobs=2).grid is False
-    assert sweep_lib.resolve_grid(dataclasses.replace(quick, grid=False), jobs=1).grid is False
-    assert sweep_lib.grid_groups(dataclasses.replace(quick, grid=True)) == [[0, 1]]
-    paper = dataclasses.replace(sweep_lib.PRESETS["paper"], grid=True)
-    cells = sweep_lib.grid(paper)
-    groups = sweep_lib.grid_groups(paper)
+    assert quick.joint is None and sweep_lib.joint_groups(quick) == []          # undecided
+    assert sweep_lib.resolve_joint(quick, jobs=1).joint is True and sweep_lib.resolve_joint(quick, jobs=2).joint is False
+    assert sweep_lib.resolve_joint(dataclasses.replace(quick, joint=False), jobs=1).joint is False
+    assert sweep_lib.joint_groups(dataclasses.replace(quick, joint=True)) == [[0, 1]]
+    paper = dataclasses.replace(sweep_lib.PRESETS["paper"], joint=True)
+    cells = sweep_lib.sweep_runs(paper)
+    groups = sweep_lib.joint_groups(paper)
     # Tunnel's 700 episodes stretch its schedules differently: its own program; Option-Critic none.
     assert [sorted({cells[i][0] for i in g}) for g in groups] == [["e_maze", "four_rooms", "point_maze"], ["tunnel"]]
     assert all(cells[i][1] != "option_critic" for g in groups for i in g) and sum(map(len, groups)) == 12
-    saved = {k: v for k, v in dataclasses.asdict(quick).items() if k != "grid"}    # a sweep.json of an older version
-    assert sweep_lib.sweep_from_dict(saved).grid is False
+    saved = {k: v for k, v in sweep_lib.sweep_to_dict(quick).items() if k != "joint"}  # a sweep.json of an older version
+    assert sweep_lib.sweep_from_dict(saved).joint is False
+    assert sweep_lib.sweep_from_dict({**saved, "grid": True}).joint is True          # its earlier name
+    assert sweep_lib.joint_dir(tmp_path, 0) == tmp_path / "joint" and sweep_lib.joint_dir(tmp_path, 2).name == "joint2"
+    (tmp_path / "grid1").mkdir()                                   # a sweep started by an earlier version
+    assert sweep_lib.joint_dir(tmp_path, 1) == tmp_path / "grid1"
 
 
 def test_grid_commands_refuse_bad_input(capsys):
     from experiments import bench, sweep as sweep_mod
-    assert bench.main(["grid", "--methods", "ldsc,option_critic"]) == 2
+    assert bench.main(["joint", "--methods", "ldsc,option_critic"]) == 2
     assert "option_critic has its own agent" in capsys.readouterr().err
-    assert bench.main(["grid", "--maps", "nowhere"]) == 2
+    assert bench.main(["joint", "--maps", "nowhere"]) == 2
     assert "unknown map 'nowhere'" in capsys.readouterr().err
     with pytest.raises(SystemExit) as both:
-        sweep_mod.parse_args(["--grid", "--no-grid"])
+        sweep_mod.parse_args(["--joint", "--no-joint"])
     assert both.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
-    assert sweep_mod.parse_args(["--no-grid", "--out", "/nonexistent/x"])[0].grid is False
+    assert sweep_mod.parse_args(["--no-joint", "--out", "/nonexistent/x"])[0].joint is False
