@@ -5,23 +5,23 @@
     python -m experiments.bench train --map point_maze --method ldsc --seeds 1,8,64 [--steps 200] [--devices N]
     python -m experiments.bench train --map key_room --seeds 8 --variant all:option_updates=all   # side by side
     python -m experiments.bench train --map far_key --seeds 5 --variant ... --rounds 6   # interleaved medians
-    python -m experiments.bench grid --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
-    python -m experiments.bench grid ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
+    python -m experiments.bench joint --maps far_key,key_room --methods ldsc,dsc,ddpg --seeds 4 [--steps 200]
+    python -m experiments.bench joint ... --cells-alone 0 --variant it1:physics.solver_iterations=1 --profile DIR
     python -m experiments.bench vary --map far_key --method ldsc --seeds 8 --vary ddpg.actor_lr=1e-4,2e-4,3e-4,1e-3
 
 `train` reports ms per training step (the compiled chunk alone), the bare environment's share
 of it, and the structural work of one new option (`new option`: one seed's data and first
-DDPG steps, done between chunks). `train` and `grid` also count a step's ops, FLOPs and bytes
+DDPG steps, done between chunks). `train` and `joint` also count a step's ops, FLOPs and bytes
 of memory traffic in the compiled HLO (`ldsc_jax/hlo_stats.py`) and, on an H100 or H200,
 print the roofline of the measured step and the ops that move the most bytes.
 
-`grid`: the cells (map, method) as one compiled program (`GridTrainer`) against each cell's
+`joint`: the cells (map, method) as one compiled program (`JointTrainer`) against each cell's
 own program with the same seeds, side by side: ms per env step, compile time, HLO ops;
-`--variant` times the grid again with other settings, `--profile` summarises a device trace of
-the grid's chunk (events per stream and the kernels that take the most GPU time per step).
+`--variant` times the joint program again with other settings, `--profile` summarises a device trace of
+its chunk (events per stream and the kernels that take the most GPU time per step).
 
 `vary`: a sweep over the values of one setting declared data (`--vary`, as the sweep takes it)
-as one compiled program (`GridTrainer`, the values as per-element data) against the runs of
+as one joint program (`JointTrainer`, the values as per-element data) against the runs of
 each value one after another (each its own program), side by side: compile time and ms per env
 step. The first run alone is also the step time of one value's seeds.
 
@@ -401,18 +401,18 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
     return row
 
 
-def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
+def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
                overrides: Sequence[str] = (), profile_dir: str | None = None,
                cells_alone: int | None = None, hlo_path: str | None = None) -> list[dict]:
-    """The grid of (map, method) cells as one program against each cell's own program, side by side.
-    `profile_dir`: also a device-trace summary of the grid's chunk. `cells_alone`: time only the
+    """The (map, method) cells as one joint program against each cell's own program, side by side.
+    `profile_dir`: also a device-trace summary of the joint program's chunk. `cells_alone`: time only the
     first that many cells on their own (the sum of all is then estimated from their mean).
-    `hlo_path`: also write the grid program's HLO text there (gzipped)."""
+    `hlo_path`: also write the joint program's HLO text there (gzipped)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-    from ldsc_jax.train import GridTrainer, make_train
+    from ldsc_jax.train import JointTrainer, make_train
 
     cells = [apply_overrides(ExperimentConfig(method=m, map=mp), overrides) for mp in maps for m in methods]
-    grid = GridTrainer(cells, seeds, chunk_steps=steps)
+    grid = JointTrainer(cells, seeds, chunk_steps=steps)
     rows = []
 
     def report(row):
@@ -423,8 +423,8 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
         print_roofline(row)
         rows.append(row)
 
-    print(f"grid padding: {grid.padding}", flush=True)
-    report(dict(program="grid", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
+    print(f"joint padding: {grid.padding}", flush=True)
+    report(dict(program="joint", cells=len(cells), elements=grid.n_seeds, padding=str(grid.padding),
                 **_chunk_timing(grid, profile_dir=profile_dir, hlo_path=hlo_path)))
     print_trace_summary(rows[0]["trace"])
     del grid
@@ -441,17 +441,17 @@ def bench_grid(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: i
                  fusions=round(scale * sum(r["fusions"] for r in alone)),
                  ms_per_step=scale * sum(r["ms_per_step"] for r in alone))
     report(total)
-    print(f"grid / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
+    print(f"joint / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x", flush=True)
     return rows
 
 
 def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, values: Sequence[str],
                overrides: Sequence[str] = (), tree: str | None = None) -> list[dict]:
-    """The values of setting `key` as one program (`GridTrainer`, the values as data) against one
+    """The values of setting `key` as one program (`JointTrainer`, the values as data) against one
     run per value (`make_train`, each its own program), one after another, `seeds` seeds each."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
-    from ldsc_jax.train import GridTrainer, make_train
+    from ldsc_jax.train import JointTrainer, make_train
 
     base = ExperimentConfig(method=method, map=map_name, tree=tree)
     configs = [apply_overrides(base, [*overrides, f"{key}={v}"]) for v in values]
@@ -463,10 +463,10 @@ def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, val
               f"{row['seed_steps_per_s']:>10,.0f} seed-steps/s | compile {row['compile_s']:6.1f} s", flush=True)
         rows.append(row)
 
-    grid = GridTrainer(configs, seeds, chunk_steps=steps)
-    report(dict(program=f"one program ({len(values)} values)", values=list(values), elements=grid.n_seeds,
-                data_keys=list(grid.data_keys), **_chunk_timing(grid)))
-    del grid
+    joint = JointTrainer(configs, seeds, chunk_steps=steps)
+    report(dict(program=f"one program ({len(values)} values)", values=list(values), elements=joint.n_seeds,
+                data_keys=list(joint.data_keys), **_chunk_timing(joint)))
+    del joint
     for v, c in zip(values, configs):
         report(dict(program=f"{key}={v} alone", values=[v], elements=seeds, **_chunk_timing(make_train(c, seeds, steps))))
     alone = rows[1:]
@@ -513,19 +513,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "variant (DIR/METHOD_SEEDS[_VARIANT].hlo.txt)")
     from experiments.cli import add_device_args
     add_device_args(p_train)
-    p_grid = sub.add_parser("grid", help="the grid of (map, method) cells as one program against each cell alone")
+    p_grid = sub.add_parser("joint", help="the (map, method) cells trained jointly, as one program, against each cell alone")
     p_grid.add_argument("--maps", default="far_key,key_room", help="comma-separated maps (default far_key,key_room)")
     p_grid.add_argument("--methods", default="ldsc,dsc,ddpg", help="comma-separated ldsc, dsc, ddpg (default all three)")
     p_grid.add_argument("--seeds", type=int, default=4, help="seeds per cell (default 4)")
     p_grid.add_argument("--steps", type=int, default=200, help="env steps per timed chunk (default 200)")
     p_grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
     p_grid.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE[;KEY=VALUE...]",
-                        help="also time the grid with these overrides, side by side (repeatable)")
+                        help="also time the joint program with these overrides, side by side (repeatable)")
     p_grid.add_argument("--cells-alone", type=int, default=None, metavar="N",
-                        help="time only the first N cells on their own (default all; 0: the grid alone)")
-    p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one grid chunk")
-    p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled grid program as gzipped "
-                        "HLO text (DIR/grid_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
+                        help="time only the first N cells on their own (default all; 0: the joint program alone)")
+    p_grid.add_argument("--profile", metavar="DIR", help="also summarise a device trace of one joint chunk")
+    p_grid.add_argument("--hlo", metavar="DIR", help="also write each variant's compiled joint program as gzipped "
+                        "HLO text (DIR/joint_VARIANT.hlo.txt.gz), for `experiments.hlo_stats` elsewhere")
     p_grid.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p_vary = sub.add_parser("vary", help="a sweep over one data setting's values as one program against one run per "
                                          "value, one after another")
@@ -544,8 +544,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _main_vary(args)
     if args.what == "train":
         return _main_train(args)
-    if args.what == "grid":
-        return _main_grid(args)
+    if args.what == "joint":
+        return _main_joint(args)
 
     try:
         batches = [int(b) for b in args.batch.split(",") if b]
@@ -635,7 +635,7 @@ def _main_vary(args) -> int:
     try:
         if args.seeds < 1 or args.steps < 1:
             raise ValueError("--seeds and --steps take positive integers")
-        if not get_method(args.method).skill_chaining:
+        if not get_method(args.method).ldsc_agent:
             raise ValueError(f"--method: {args.method} has its own agent and program; the benchmark takes ldsc, dsc, ddpg")
         base = ExperimentConfig(method=args.method, map=args.map, tree=args.tree)
         validate_config(apply_overrides(base, args.set))
@@ -655,7 +655,7 @@ def _main_vary(args) -> int:
     return 0
 
 
-def _main_grid(args) -> int:
+def _main_joint(args) -> int:
     from experiments.cli import announce_backend
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.agents.methods import get_method
@@ -667,8 +667,8 @@ def _main_grid(args) -> int:
                              "--cells-alone a non-negative one")
         variants = [("base", [])] + [_variant(v) for v in args.variant]
         for method in methods:
-            if not get_method(method).skill_chaining:
-                raise ValueError(f"--methods: {method} has its own agent and program; a grid takes ldsc, dsc, ddpg")
+            if not get_method(method).ldsc_agent:
+                raise ValueError(f"--methods: {method} has its own agent and program; a joint program takes ldsc, dsc, ddpg")
             for map_name in maps:
                 for _, sets in variants:
                     validate_config(apply_overrides(ExperimentConfig(method=method, map=map_name), [*args.set, *sets]))
@@ -683,13 +683,13 @@ def _main_grid(args) -> int:
             print(f"{name}: {';'.join(sets) or 'defaults'}", flush=True)
         profile = args.profile and os.path.join(args.profile, name)
         rows += [dict(variant=name, overrides=sets, **r) for r in
-                 bench_grid(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
+                 bench_joint(maps, methods, args.seeds, args.steps, [*args.set, *sets], profile,
                             args.cells_alone if i == 0 else 0,
-                            args.hlo and os.path.join(args.hlo, f"grid_{name}.hlo.txt.gz"))]
-    grids = [r for r in rows if r["program"] == "grid"]
+                            args.hlo and os.path.join(args.hlo, f"joint_{name}.hlo.txt.gz"))]
+    grids = [r for r in rows if r["program"] == "joint"]
     for r in grids[1:] if len(grids) > 1 else []:
         r["time_vs_base"] = r["ms_per_step"] / grids[0]["ms_per_step"]
-        print(f"  grid {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "
+        print(f"  joint {r['variant']:>14}: {r['ms_per_step']:7.2f} ms/step ({r['time_vs_base']:.2f}x base) "
               f"{';'.join(r['overrides'])}", flush=True)
     if args.json:
         with open(args.json, "w") as f:

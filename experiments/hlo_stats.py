@@ -1,5 +1,5 @@
 """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
-text (`bench train --hlo`, `bench grid --hlo`), per element-step (`ldsc_jax.hlo_stats`)."""
+text (`bench train --hlo`, `bench joint --hlo`), per element-step (`ldsc_jax.hlo_stats`)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ from ldsc_jax.hlo_stats import describe_op, hlo_counts
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m experiments.hlo_stats FILE [--elements N] [--top K]`: the counts of a saved HLO
-    text (`bench train --hlo`, `bench grid --hlo`; `.gz` read as gzip), per element-step."""
+    text (`bench train --hlo`, `bench joint --hlo`; `.gz` read as gzip), per element-step."""
     import argparse
     import gzip
     import sys
 
     parser = argparse.ArgumentParser(prog="python -m experiments.hlo_stats", description=main.__doc__)
     parser.add_argument("file", help="HLO text of a compiled chunk (gzipped if it ends in .gz)")
-    parser.add_argument("--elements", type=int, default=1, help="seeds or grid elements the program batches "
+    parser.add_argument("--elements", type=int, default=1, help="seeds or joint-program elements the program batches "
                         "(the per-element numbers divide by it; default 1)")
     parser.add_argument("--top", type=int, default=15, help="how many of the heaviest ops to list (default 15)")
     args = parser.parse_args(argv)

@@ -1,8 +1,8 @@
-"""Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
+"""Sweeps: every (map, method) pair as a run, all seeds of a run vmapped in one process; on the CPU
 the runs go side by side in --jobs worker processes (default: one per core, at most one per run).
 
     python -m experiments.sweep                          # quick CPU sweep: LDSC vs DSC on far_key
-    python -m experiments.sweep --preset paper --out runs/paper     # Table I grid (GPU)
+    python -m experiments.sweep --preset paper --out runs/paper     # Table I (GPU)
     python -m experiments.sweep --out runs/quick --resume           # continue an interrupted sweep
     python -m experiments.sweep --maps point_maze --methods ldsc,dsc --seeds 8 --episodes 300
     python -m experiments.sweep --preset paper --devices 4          # 2 of the 8 seeds on each of 4 GPUs
@@ -19,20 +19,18 @@ seeds, one panel per map, one line per method).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from experiments.cli import add_device_args, announce_backend, device_args, run_guarded
-from ldsc_jax.agents.methods import METHODS
-from ldsc_jax.runs import EXIT_BAD_INPUT, LOGGERS, BadInput, is_fresh
+from experiments.cli import add_device_args, add_run_options, announce_backend, device_args, run_guarded
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
+from ldsc_jax.agents.methods import METHODS
+from ldsc_jax.runs import EXIT_BAD_INPUT, BadInput, is_fresh
 from ldsc_jax.runs import vary as vary_lib
-from ldsc_jax.runs.sweep import grid as sweep_runs
-from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, resolve_grid,
-                                 sweep_from_dict, sweep_run, validate)
+from ldsc_jax.runs.sweep import (PRESETS, SweepConfig, check_resumed, load_sweep_config, resolve_joint, sweep_fields,
+                                 sweep_from_dict, sweep_run, sweep_runs, sweep_to_dict, validate)
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -45,40 +43,33 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I grid, GPU) or paper-cpu "
+                   help="starting settings: quick (CPU, about 6 min on 2 cores), paper (Table I, GPU) or paper-cpu "
                         "(Table I on a 2-core CPU: [64, 64] DDPG networks, seeds 2026-2033, many hours); default quick")
-    p.add_argument("--config", metavar="FILE", help="JSON file with SweepConfig fields (applied after the preset)")
+    p.add_argument("--config", metavar="FILE", help="JSON file with fields of a sweep.json (applied after the preset)")
     p.add_argument("--maps", type=_csv, help="comma-separated map names or layout files")
     p.add_argument("--methods", type=_csv, help=f"comma-separated methods from {', '.join(METHODS)}")
-    p.add_argument("--seeds", type=int, help="seeds per run, vmapped in one process")
-    p.add_argument("--episodes", type=int, help="training episodes per seed")
-    p.add_argument("--max-steps", type=int, help="env steps per seed at most")
-    p.add_argument("--chunk-steps", type=int, help="env steps per compiled chunk")
-    p.add_argument("--eval-every", type=int, help="chunks between greedy evaluations")
-    p.add_argument("--eval-episodes", type=int, help="greedy episodes per seed per evaluation")
-    p.add_argument("--checkpoint-every", type=int, help="chunks between checkpoints")
-    p.add_argument("--seed", type=int, dest="base_seed", help="base random seed")
+    add_run_options(p, defaults=False, help={
+        "seeds": "seeds per run, vmapped in one process",
+        "init_from": "also run each ldsc/dsc/ddpg cell from this run's options (METHOD+transfer), on the same seeds, "
+                     "to compare transfer with training from scratch",
+        "loggers": "also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
+                   "methods side by side) or Weights & Biases; repeatable; kept on --resume"})
     p.add_argument("--tree", help="subgoal-tree JSON or shipped tree name for LDSC (with a single map)")
-    p.add_argument("--init-from", metavar="RUN", help="also run each ldsc/dsc/ddpg cell from this run's options "
-                   "(METHOD+transfer), on the same seeds, to compare transfer with training from scratch")
     p.add_argument("--set", action="append", default=None, metavar="KEY=VALUE",
                    help="config override, e.g. --set gestation=3, applied after the preset's (and --config's) "
                         "overrides, so the last one given for a field wins")
     p.add_argument("--vary", action="append", dest="vary_items", default=None, metavar="KEY=V1,V2,...",
                    help="train every combination of these values (repeatable; keys and values as --set takes them): "
                         "one run folder each, OUT/MAP/METHOD@KEY=VALUE,...; settings declared data (learning rates, "
-                        "schedules, counts compared at run time) train as elements of one program, the others split "
-                        "the sweep into one program per value; results.md gains a table per setting")
-    p.add_argument("--logger", action="append", dest="loggers", metavar="{" + ",".join(LOGGERS) + "}", default=None,
-                   help="also log every run to TensorBoard (RUN/tensorboard/; `tensorboard --logdir OUT` shows the "
-                        "methods side by side) or Weights & Biases; repeatable; kept on --resume")
-    grid = p.add_mutually_exclusive_group()
-    grid.add_argument("--grid", dest="grid", action="store_const", const=True, default=None,
-                      help="train the ldsc, dsc and ddpg runs of equal settings as one compiled program (OUT/grid); "
-                           "the default on a GPU, where the runs would otherwise go one after another")
-    grid.add_argument("--no-grid", dest="grid", action="store_const", const=False,
-                      help="train every run as its own program, in its own worker process (--jobs); the default "
-                           "on a CPU with several cores, where that is faster")
+                        "schedules, counts compared at run time) train as elements of one joint program, the others "
+                        "split the sweep into one program per value; results.md gains a table per setting")
+    joint = p.add_mutually_exclusive_group()
+    joint.add_argument("--joint", dest="joint", action="store_const", const=True, default=None,
+                       help="train the ldsc, dsc and ddpg runs of equal settings jointly, as one compiled program "
+                            "(OUT/joint); the default on a GPU, where the runs would otherwise go one after another")
+    joint.add_argument("--no-joint", dest="joint", action="store_const", const=False,
+                       help="train every run as its own program, in its own worker process (--jobs); the default "
+                            "on a CPU with several cores, where that is faster")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep-PRESET)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out from its checkpoints, with "
                    "its settings (others given again are refused)")
@@ -92,17 +83,16 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
         raise BadInput(f"--jobs must be a positive integer, got {args.jobs}")
     devices = device_args(args)
     out = Path(args.out or f"runs/sweep-{args.preset}")
-    given = {k: v for k, v in vars(args).items()
-             if k in {f.name for f in dataclasses.fields(SweepConfig)} and v is not None}
+    given = {k: v for k, v in vars(args).items() if k in sweep_fields() and v is not None}
     if args.resume:
         if not (out / "sweep.json").exists():
             raise BadInput(f"{out}: nothing to resume (no sweep.json); run without --resume to start")
         sweep = load_sweep_config(out)
-        check_resumed(sweep, given, args.set or ())
         base = apply_overrides(ExperimentConfig(), sweep.overrides)
         if args.vary_items and vary_lib.parse(args.vary_items, base=base) != sweep.vary:
             raise BadInput(f"a resumed sweep keeps the --vary it started with ({vary_text(sweep)}); start a new "
                            "sweep in another --out for other settings")
+        check_resumed(sweep, given, args.set or ())
         return sweep, out, True, not args.no_progress, devices, args.jobs
     if not is_fresh(out):
         raise BadInput(f"{out}: already holds results; pass --resume to continue that sweep, or choose another --out")
@@ -112,19 +102,19 @@ def parse_args(argv: Sequence[str] | None) -> tuple[SweepConfig, Path, bool, boo
             data = json.loads(Path(args.config).read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise BadInput(f"{args.config}: cannot read the sweep config: {err}") from None
-        names = {f.name for f in dataclasses.fields(SweepConfig)}
+        names = sweep_fields()
         if not isinstance(data, dict) or set(data) - names:
             extra = sorted(set(data) - names) if isinstance(data, dict) else ["(not an object)"]
             raise BadInput(f"{args.config}: unknown field {extra[0]!r}; fields are {', '.join(sorted(names))}")
-        sweep = sweep_from_dict({**dataclasses.asdict(sweep), **data})
+        sweep = sweep_from_dict({**sweep_to_dict(sweep), **data})
     if args.set is not None:
         given["overrides"] = (*sweep.overrides, *args.set)
-    if args.loggers is not None:
-        given["loggers"] = tuple(dict.fromkeys(args.loggers))
-    sweep = dataclasses.replace(sweep, **given)
-    if args.vary_items:
+    sweep = sweep_from_dict({**sweep_to_dict(sweep), **given})
+    # --vary, else the --config file's, read and checked as --vary reads them
+    items = args.vary_items or [f"{k}={','.join(v)}" for k, v in sweep.vary]
+    if items:
         base = apply_overrides(ExperimentConfig(), sweep.overrides)
-        sweep = dataclasses.replace(sweep, vary=vary_lib.parse(args.vary_items, args.set or (), base))
+        sweep = sweep_from_dict({**sweep_to_dict(sweep), "vary": vary_lib.parse(items, args.set or (), base)})
     return sweep, out, False, not args.no_progress, devices, args.jobs
 
 
@@ -143,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if sweep.vary:
-        print(vary_lib.describe(sweep.vary, resolve_grid(sweep, jobs).grid, len(sweep_runs(sweep))), file=sys.stderr)
+        print(vary_lib.describe(sweep.vary, resolve_joint(sweep, jobs).joint, len(sweep_runs(sweep))), file=sys.stderr)
     code, _ = run_guarded(lambda: sweep_run(sweep, out, resume=resume, progress=progress, devices=devices, jobs=jobs,
                                             on_start=announce_backend),
                           f"python -m experiments.sweep --out {out} --resume")

@@ -1,5 +1,6 @@
 """Command-line programs: train/resume, the sweep's files and refusals, the benchmark."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -13,6 +14,7 @@ from ldsc_jax import runs
 from ldsc_jax.agents import config as config_io
 from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.runs import sweep as sweep_lib
+from ldsc_jax.runs import table as table_lib
 from ldsc_jax.train import make_train
 
 DATA = Path(__file__).parent / "data"
@@ -24,7 +26,7 @@ def tiny_sweep(**kw):
                 chunk_steps=100, eval_every=2, eval_episodes=1, checkpoint_every=1,
                 tree=str(DATA / "tiny_room_tree.json"), overrides=SMALL)
     base.update(kw)
-    return sweep_lib.SweepConfig(**base)
+    return sweep_lib.sweep_from_dict({**sweep_lib.sweep_to_dict(sweep_lib.SweepConfig()), **base})
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +78,7 @@ def fake_sweep(out: Path, monkeypatch, seen: list | None = None):
     episodes = "".join(json.dumps(dict(seed=s, episode=e, success=e > 1, episode_return=-10.0 * e)) + "\n"
                        for s in range(2) for e in range(4))
     two_maps = tiny_sweep(maps=(str(DATA / "tiny_room.toml"), str(DATA / "two_task_room.toml")), methods=("ddpg",),
-                          tree=None, episodes_per_map=(("two_task_room", 8),), grid=False)
+                          tree=None, episodes_per_map=(("two_task_room", 8),), joint=False)
 
     def fake_run(config, spec, run_dir, **kw):
         if seen is not None:
@@ -125,6 +127,11 @@ def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, m
     (tmp_path / "e" / "results.md").unlink()
     assert table_mod.main([str(tmp_path / "e")]) == 0                # the export alone rebuilds the same table
     assert (tmp_path / "e" / "results.md").read_text() == table
+    # An export is itself a sweep folder (its logs gzipped): a sweep resumed from it exports again.
+    assert table_mod.main([str(tmp_path / "e"), "--export", str(tmp_path / "e2")]) == 0
+    assert (tmp_path / "e2" / "tiny_room" / "ddpg" / "episodes.jsonl.gz").read_bytes() == \
+        (copy / "episodes.jsonl.gz").read_bytes()
+    assert (tmp_path / "e2" / "results.md").read_text() == table
     assert table_mod.main([str(tmp_path / "nothing")]) == 2
     assert table_mod.main([str(tmp_path / "s"), "--export", str(tmp_path / "s")]) == 2
     assert "no sweep.json" in capsys.readouterr().err
@@ -133,8 +140,8 @@ def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, m
 def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
     paper, cpu = sweep_lib.PRESETS["paper"], sweep_lib.PRESETS["paper-cpu"]
     assert cpu.maps == paper.maps and set(cpu.methods) == set(paper.methods) == {"ldsc", "dsc", "ddpg", "option_critic"}
-    assert (cpu.seeds, cpu.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
-    assert (cpu.eval_episodes, cpu.base_seed, cpu.grid) == (10, 2026, False)
+    assert (cpu.run.seeds, cpu.run.episodes, dict(cpu.episodes_per_map)) == (8, 500, {"tunnel": 700})
+    assert (cpu.run.eval_episodes, cpu.run.base_seed, cpu.joint) == (10, 2026, False)
     assert cpu.overrides == ("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]", "option_critic.critic_hidden=[64,64]")
     config = sweep_lib.run_config(cpu, "point_maze", "ldsc")
     assert tuple(config.agent.ddpg.hidden) == (64, 64) and config.agent.replay_capacity == ExperimentConfig().agent.replay_capacity
@@ -146,7 +153,7 @@ def test_the_paper_cpu_preset_is_the_paper_grid_with_the_cpu_networks():
 def test_improvement_table_compares_ldsc_with_each_method_of_its_map():
     def fake(method, success):
         return dict(map="m", method=method, summary=dict(final_eval=dict(success_rate=success)), episodes=[])
-    lines = sweep_lib.improvement_table([fake("ldsc", [1.0, 1.0, 0.5]), fake("dsc", [0.0, 0.5, 0.5]),
+    lines = table_lib.improvement_table([fake("ldsc", [1.0, 1.0, 0.5]), fake("dsc", [0.0, 0.5, 0.5]),
                                          fake("ddpg", [None, 1.0, 1.0])])
     assert "| m | dsc | 0.89 (" in "\n".join(lines)            # pairs: 3 + 3 + (1 + 0.5 + 0.5 tie) of 9 -> 8/9
     assert "| m | ddpg | 0.33 (" in "\n".join(lines)           # a frozen seed (None) left out: 2 of 6 pairs win
@@ -220,6 +227,7 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     with (tmp_path / "b" / "episodes.jsonl").open("a") as f:
         f.write(json.dumps({"chunk": 99, "seed": 0}) + "\n")
     shutil.copytree(tmp_path / "b", tmp_path / "c")
+    shutil.copytree(tmp_path / "b", tmp_path / "d")
     resumed = runs.run(config, spec, tmp_path / "b", resume=True, progress=False)
     assert resumed["final_eval"] == straight["final_eval"]
     assert resumed["episodes_per_seed"] == straight["episodes_per_seed"]
@@ -230,14 +238,30 @@ def test_interrupted_run_resumes_to_the_same_results(finished_sweep, tmp_path):
     assert inspect_mod.main([str(tmp_path / "c")]) == 0
     assert train_mod.main(["--out", str(tmp_path / "c"), "--resume", "--no-progress"]) == 0
     assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "c" / "episodes.jsonl").read_text()
+    # config.json keeps the agent's settings as given and the run's step budget beside them; a run
+    # whose settings hold the budget as schedule_steps (as earlier versions wrote) resumes the same.
+    saved = json.loads((straight_dir / "config.json").read_text())
+    assert saved["config"]["agent"]["schedule_steps"] is None and saved["run"]["step_budget"] == 4 * 60
+    _as_schedule_steps(tmp_path / "d")
+    assert train_mod.main(["--out", str(tmp_path / "d"), "--resume", "--no-progress"]) == 0
+    assert (straight_dir / "episodes.jsonl").read_text() == (tmp_path / "d" / "episodes.jsonl").read_text()
 
 
-def sweep_args(sweep, out, grid=("--no-grid", "--jobs", "2")) -> list[str]:
+def _as_schedule_steps(run_dir):
+    """Rewrite a run's config.json and checkpoint metas as earlier versions wrote them: the step
+    budget as the agent's schedule_steps, no run.step_budget."""
+    for path in [run_dir / "config.json", *(run_dir / "checkpoints").glob("*/meta/metadata")]:
+        saved = json.loads(path.read_text())
+        saved["config"]["agent"]["schedule_steps"] = saved["run"].pop("step_budget")
+        path.write_text(json.dumps(saved))
+
+
+def sweep_args(sweep, out, grid=("--no-joint", "--jobs", "2")) -> list[str]:
     """The command line of `sweep` (a `tiny_sweep`) into `out`; by default one worker process per run."""
     args = ["--maps", ",".join(sweep.maps), "--methods", ",".join(sweep.methods), "--tree", sweep.tree,
             *grid, "--no-progress", "--out", str(out)]
     for name in ("seeds", "episodes", "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"):
-        args += [f"--{name.replace('_', '-')}", str(getattr(sweep, name))]
+        args += [f"--{name.replace('_', '-')}", str(getattr(sweep.run, name))]
     return args + [a for o in sweep.overrides for a in ("--set", o)]
 
 
@@ -319,12 +343,12 @@ def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_pa
     import time
     from ldsc_jax.checkpoint import Checkpoints
     from tests.test_runs import cut_in_half
-    sweep = tiny_sweep(grid=True, episodes=10)
+    sweep = tiny_sweep(joint=True, episodes=10)
     reference, out = tmp_path / "reference", tmp_path / "out"
     sweep_lib.sweep_run(sweep, reference, progress=False, jobs=1)
-    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--grid", "--jobs", "1"))],
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.sweep", *sweep_args(sweep, out, ("--joint", "--jobs", "1"))],
                             cwd=Path(__file__).parent.parent, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    log = out / "grid" / "episodes.jsonl"
+    log = out / "joint" / "episodes.jsonl"
 
     def chunks_logged() -> int:
         rows = []
@@ -341,13 +365,13 @@ def test_a_sweep_killed_during_a_grid_chunk_resumes_to_the_same_cell_runs(tmp_pa
     proc.wait()
     assert not (out / "tiny_room" / "ldsc" / "summary.json").exists()      # killed before the grid finished
     # ... and its newest grid checkpoint damaged: the resume moves it aside and goes on from an older one.
-    store = Checkpoints(out / "grid" / "checkpoints")
+    store = Checkpoints(out / "joint" / "checkpoints")
     newest = max(store.all_steps())
     store.close()
-    cut_in_half(out / "grid" / "checkpoints" / str(newest))
+    cut_in_half(out / "joint" / "checkpoints" / str(newest))
     assert sweep_mod.main(["--out", str(out), "--resume", "--no-progress"]) == 0
     assert f"checkpoint {newest} cannot be read" in capsys.readouterr().err
-    assert (out / "grid" / "checkpoints-damaged" / str(newest)).is_dir()
+    assert (out / "joint" / "checkpoints-damaged" / str(newest)).is_dir()
     for method in sweep.methods:
         for name in ("episodes.jsonl", "evals.jsonl"):
             assert (out / "tiny_room" / method / name).read_text() == (reference / "tiny_room" / method / name).read_text()
@@ -435,12 +459,12 @@ def test_config_file_and_overrides_resolve(tmp_path):
     cfg = tmp_path / "sweep.json"
     cfg.write_text(json.dumps({"seeds": 5, "methods": ["ddpg"]}))
     sweep, out, resume, _, devices, _ = sweep_mod.parse_args(["--config", str(cfg), "--episodes", "7", "--out", str(tmp_path / "o")])
-    assert (sweep.seeds, sweep.methods, sweep.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
+    assert (sweep.run.seeds, sweep.methods, sweep.run.episodes, resume, devices) == (5, ("ddpg",), 7, False, None)
     # --set adds to the preset's overrides (the quick preset's small networks stay).
     quick = sweep_mod.parse_args(["--set", "gestation=4", "--out", str(tmp_path / "q")])[0]
     assert quick.overrides == (*sweep_lib.PRESETS["quick"].overrides, "gestation=4")
     paper = sweep_lib.PRESETS["paper"]
-    assert paper.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
+    assert paper.run.seeds == 8 and dict(paper.episodes_per_map)["tunnel"] == 700 and len(paper.methods) == 4
     config = config_io.apply_overrides(sweep_lib.run_config(sweep, "u_maze", "ldsc"), ["ddpg.actor_lr=3e-4"])
     assert config.agent.ddpg.actor_lr == 3e-4 and config.method == "ldsc"
     assert config_io.config_from_dict(config_io.config_to_dict(config)) == config
@@ -461,6 +485,24 @@ def test_config_file_and_overrides_resolve(tmp_path):
     assert config_io.config_from_dict(flat) == config_io.config_from_dict(saved)
 
 
+def test_train_and_sweep_take_the_run_options_from_runspec(tmp_path):
+    """Each option of a run is RunSpec's field: train parses it at RunSpec's default, the sweep
+    leaves it to its preset (None) unless given; both name it alike."""
+    from ldsc_jax.runs.spec import option_flag, run_options
+    names = [f.name for f in run_options()]
+    assert "padding" not in names and "step_budget" not in names and option_flag("base_seed") == "--seed"
+    defaults = vars(train_mod.parser().parse_args(["--out", "x"]))
+    assert {n: defaults[n] for n in names} == {f.name: (list(f.default) if n == "loggers" else f.default)
+                                               for n, f in zip(names, run_options())}
+    _, spec, _ = train_mod.run_settings(train_mod.parser().parse_args(
+        ["--out", str(tmp_path / "t"), "--map", "u_maze", "--seed", "3", "--episodes", "9", "--logger", "tensorboard",
+         "--logger", "tensorboard"]))
+    assert (spec.base_seed, spec.episodes, spec.loggers) == (3, 9, ("tensorboard",))
+    sweep = sweep_mod.parse_args(["--seed", "3", "--episodes", "9", "--out", str(tmp_path / "s")])[0]
+    assert sweep.run == dataclasses.replace(sweep_lib.PRESETS["quick"].run, base_seed=3, episodes=9)
+    assert sweep_lib.sweep_from_dict(sweep_lib.sweep_to_dict(sweep)) == sweep
+
+
 def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
     from ldsc_jax.agents.methods import METHODS, get_method
     from ldsc_jax.agents.option_critic import OptionCritic
@@ -472,15 +514,15 @@ def test_methods_are_one_registry_that_the_trainer_and_scripts_read():
         get_method("ppo")
     for name, method in METHODS.items():
         trainer = make_train(ExperimentConfig(method=name, map="u_maze", tree=None), 1)
-        assert trainer.method is method and isinstance(trainer.agent, LDSC if method.skill_chaining else OptionCritic)
+        assert trainer.method is method and isinstance(trainer.agent, LDSC if method.ldsc_agent else OptionCritic)
         assert (trainer.tree is not None) == method.uses_tree
-        if method.skill_chaining:
+        if method.ldsc_agent:
             assert (trainer.agent.O > 1) == method.learned_options
 
 
 def test_reward_curve_statistics():
     episodes = [{"seed": s, "episode_return": float(r)} for s in range(2) for r in ([-10] * 5 if s == 0 else [-20] * 5)]
-    x, mean, low, high = sweep_lib.reward_curves(episodes, seeds=2, window=2)
+    x, mean, low, high = table_lib.reward_curves(episodes, seeds=2, window=2)
     np.testing.assert_allclose(mean, -15.0)
     np.testing.assert_allclose(low, -20.0)          # two seeds: the bootstrap band spans them
     np.testing.assert_allclose(high, -10.0)

@@ -18,7 +18,7 @@ from ldsc_jax.learners.ddpg import DDPGConfig
 from ldsc_jax.learners.dqn import DQNConfig
 from ldsc_jax.runs import sweep as sweep_lib
 from ldsc_jax.runs import vary
-from ldsc_jax.train import GridTrainer
+from ldsc_jax.train import JointTrainer, make_train
 
 DATA = Path(__file__).parent / "data"
 TINY = ("ddpg.hidden=[16,16]", "replay_capacity=2000", "smdp_capacity=500", "ddpg.batch_size=16", "gestation=1",
@@ -54,7 +54,7 @@ def test_every_data_setting_of_the_agent_is_traced_as_data():
     step, the structural work and the gathering of a new option's data without being read as a
     Python value (which would raise), and each is read where the agent computes with it."""
     data = [k for k, kind in setting_kinds().items() if kind == "data" and k != "time_limit"]
-    trainer = GridTrainer([tiny()], 1, chunk_steps=1, data_keys=tuple(data))
+    trainer = JointTrainer([tiny()], 1, chunk_steps=1, data_keys=tuple(data))
     assert trainer.data_keys == tuple(sorted(data))
     agent, problem = trainer.agent, jax.tree.map(lambda x: x[0], trainer.problems)
     assert all(isinstance(v, jax.Array) for v in problem.settings.values())
@@ -67,21 +67,21 @@ def test_every_data_setting_of_the_agent_is_traced_as_data():
     jax.eval_shape(lambda s, p: bound(p).structural_update(s), state, problem)
     jax.eval_shape(lambda s, p: bound(p).fill_option_data(s), state, problem)
     with pytest.raises(ValueError, match="declared data"):
-        GridTrainer([tiny()], 1, data_keys=("ddpg.hidden",))
+        JointTrainer([tiny()], 1, data_keys=("ddpg.hidden",))
 
 
 def test_a_varied_element_equals_its_setting_run_alone():
-    """An element of a grid whose cells differ in a learning rate, a schedule (schedule_steps
+    """An element of a joint program whose cells differ in a learning rate, a schedule (schedule_steps
     stretches every exploration schedule) and counts compared at run time (initiation_period;
-    gestation, whose hits the grid records up to its largest) gives bitwise the same state and
-    episodes as that setting's cell in a grid of it alone with the same settings as data and
+    gestation, whose hits the program records up to its largest) gives bitwise the same state and
+    episodes as that setting's cell in a joint program of it alone with the same settings as data and
     the same padding: one program whatever the values (the same compiled code)."""
     a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3", "gestation=2")
     b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1", "gestation=1")
-    varied = GridTrainer([a, b], 1, chunk_steps=50)
+    varied = JointTrainer([a, b], 1, chunk_steps=50)
     assert varied.data_keys == ("ddpg.actor_lr", "gestation", "initiation_period", "schedule_steps")
     assert varied.padding.gestation == 2 and varied.agent.trigger_rows == 2
-    alone = GridTrainer([b, b], 1, chunk_steps=50, padding=varied.padding, data_keys=varied.data_keys)
+    alone = JointTrainer([b, b], 1, chunk_steps=50, padding=varied.padding, data_keys=varied.data_keys)
     lowered = lambda t: t.programs.chunk.lower(t.abstract_state(), t.problems).as_text()
     assert lowered(varied) == lowered(alone)
     out = {}
@@ -99,6 +99,47 @@ def test_a_varied_element_equals_its_setting_run_alone():
     actor = lambda s: np.asarray(jax.tree.leaves(s.learners.actor_params)[0])
     assert not np.array_equal(actor(varied_state)[0], actor(varied_state)[1])
     assert int(np.asarray(varied_state.options.trained).sum()) > 2 * varied.agent.S   # options were created
+
+
+def test_each_element_stretches_its_own_schedules_where_schedule_steps_is_data():
+    """Cells whose step budgets differ (schedule_steps null: each run's budget stretches its
+    exploration schedules) share one joint program only where schedule_steps is data; each
+    element then holds its own cell's stretched schedules, as that cell's run alone has them.
+    Cells that vary schedule_steps itself make it data without naming it."""
+    config = tiny("schedule_steps=null")
+    with pytest.raises(ValueError, match="step budgets differ"):
+        JointTrainer([config, config], 1, run_steps=[600, 1200])
+    joint = JointTrainer([config, config], 1, run_steps=[600, 1200], data_keys=("schedule_steps",))
+    assert joint.data_keys == ("schedule_steps",) and joint.run_steps == (600, 1200)
+    for element, budget in enumerate((600, 1200)):
+        settings = jax.tree.map(lambda x: np.asarray(x[element]), joint.problems).settings
+        ddpg, option_dqn, subgoal_dqn = config.agent.scaled_learners(budget)
+        assert settings["ddpg_config.eps_decay"] == np.float32(ddpg.eps_decay)
+        assert settings["ddpg_config.eps_decay_option"] == np.float32(ddpg.eps_decay_option)
+        assert settings["option_dqn_config.eps_linear_steps"] == option_dqn.eps_linear_steps
+        assert settings["subgoal_dqn_config.eps_linear_steps"] == subgoal_dqn.eps_linear_steps
+        alone = make_train(config, 1, run_steps=budget).agent
+        assert (alone.ddpg_config, alone.option_dqn_config) == (ddpg, option_dqn)
+    varied = JointTrainer([tiny("schedule_steps=1000"), tiny("schedule_steps=4000")], 1, run_steps=600)
+    assert varied.data_keys == ("schedule_steps",)
+    with pytest.raises(ValueError, match="2 step budgets for 1 cells"):
+        JointTrainer([config], 1, run_steps=[600, 1200])
+
+
+def test_a_sweep_varying_schedules_or_time_limits_trains_them_in_one_joint_program():
+    """--vary schedule_steps, or time_limit (which sets each run's step budget, and so its
+    schedules), keeps every combination in one joint program, the schedules each element's data;
+    a budget that differs otherwise still splits the runs into programs."""
+    for item, keys in (("schedule_steps=1000,4000", ("schedule_steps",)),
+                       ("time_limit=100,200", ("time_limit", "schedule_steps"))):
+        sweep = sweep_mod.parse_args(["--methods", "ldsc,dsc", "--vary", item, "--out", "/nonexistent/x"])[0]
+        sweep = sweep_lib.resolve_joint(sweep, jobs=2)
+        assert sweep.joint is True and vary.joint_data_keys(sweep.vary) == keys
+        assert sweep_lib.joint_groups(sweep) == [[0, 1, 2, 3]]
+    # far_key's episodes last 150 steps, point_maze's 1,000: budgets, so schedules, of their own
+    sweep = sweep_mod.parse_args(["--maps", "far_key,point_maze", "--methods", "dsc", "--vary",
+                                  "ddpg.actor_lr=1e-4,1e-3", "--out", "/nonexistent/x"])[0]
+    assert sweep_lib.joint_groups(sweep_lib.resolve_joint(sweep)) == [[0, 1], [2, 3]]
 
 
 @pytest.mark.parametrize("argv, phrase", [
@@ -127,24 +168,24 @@ def test_vary_labels_runs_and_splits_programs_by_kind():
     sweep = sweep_mod.parse_args(["--methods", "ldsc,option_critic", "--vary", "ddpg.actor_lr=1e-4,3e-4",
                                   "--vary", "ddpg.hidden=[64,64],[32,32]", "--out", "/nonexistent/x"])[0]
     assert sweep.vary == (("ddpg.actor_lr", ("0.0001", "0.0003")), ("ddpg.hidden", ("[64, 64]", "[32, 32]")))
-    labels = [c[2] for c in sweep_lib.grid(sweep)]
+    labels = [c[2] for c in sweep_lib.sweep_runs(sweep)]
     assert labels == ["ldsc@ddpg.actor_lr=0.0001,ddpg.hidden=64x64", "ldsc@ddpg.actor_lr=0.0001,ddpg.hidden=32x32",
                       "ldsc@ddpg.actor_lr=0.0003,ddpg.hidden=64x64", "ldsc@ddpg.actor_lr=0.0003,ddpg.hidden=32x32",
                       "option_critic"]                   # Option-Critic reads neither: one run
     config = sweep_lib.run_config(sweep, "far_key", "ldsc", labels[1])
     assert config.agent.ddpg.actor_lr == 1e-4 and config.agent.ddpg.hidden == (32, 32)
-    sweep = sweep_lib.resolve_grid(sweep, jobs=2)
-    assert sweep.grid is True                            # data settings varied: one program by default
-    groups = sweep_lib.grid_groups(sweep)
+    sweep = sweep_lib.resolve_joint(sweep, jobs=2)
+    assert sweep.joint is True                           # data settings varied: one program by default
+    groups = sweep_lib.joint_groups(sweep)
     assert [[labels[i] for i in g] for g in groups] == [[labels[0], labels[2]], [labels[1], labels[3]]]
     assert vary.describe(sweep.vary, True, 5) == ("--vary: ddpg.actor_lr x2 as data in one program; ddpg.hidden x2 "
                                                   "as 2 programs; 5 runs, each in its own folder")
-    saved = json.loads(json.dumps(dataclasses.asdict(sweep)))
+    saved = json.loads(json.dumps(sweep_lib.sweep_to_dict(sweep)))
     assert sweep_lib.sweep_from_dict(saved) == sweep
 
 
 def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_path, capsys):
-    """One program (OUT/grid) trains every combination of two learning rates and two gestations;
+    """One program (OUT/joint) trains every combination of two learning rates and two gestations;
     each has its run folder with its own settings (which reads back as a run), Table I labels
     its rows by them, a table per setting compares its values, and the sweep resumes (nothing
     to train) and refuses another --vary."""
@@ -158,7 +199,7 @@ def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_
     assert sweep_mod.main(args) == 0
     err = capsys.readouterr().err
     assert "--vary: ddpg.actor_lr x2, gestation x2 as data in one program; 4 runs, each in its own folder" in err
-    assert (out / "grid" / "summary.json").exists() and not (out / "grid1").exists()
+    assert (out / "joint" / "summary.json").exists() and not (out / "joint1").exists()
     for lr in ("0.0001", "0.001"):
         for gestation in (1, 2):
             run_dir = out / "tiny_room" / f"ldsc@ddpg.actor_lr={lr},gestation={gestation}"
@@ -168,7 +209,7 @@ def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_
     trainer, _, _ = runs.load(run_dir)
     assert trainer.config.agent.gestation == 2 and trainer.agent.trigger_rows == 2
     trainer, _, _ = runs.load(out / "tiny_room" / "ldsc@ddpg.actor_lr=0.001,gestation=1")
-    assert trainer.config.agent.gestation == 1 and trainer.agent.trigger_rows == 2   # the grid's padding
+    assert trainer.config.agent.gestation == 1 and trainer.agent.trigger_rows == 2   # the joint program's padding
     assert json.loads((out / "sweep.json").read_text())["vary"] == [["ddpg.actor_lr", ["0.0001", "0.001"]],
                                                                     ["gestation", ["1", "2"]]]
     table = (out / "results.md").read_text()
@@ -197,8 +238,8 @@ def test_vary_bench_times_one_program_against_one_run_per_value(tmp_path, capsys
     args = ["vary", "--map", str(DATA / "tiny_room.toml"), "--method", "ddpg", "--seeds", "1", "--steps", "5",
             "--vary", "ddpg.actor_lr=1e-4,1e-3", "--json", str(tmp_path / "v.json")] + sum((["--set", o] for o in small), [])
     assert bench.main(args) == 0
-    grid, first, second, total = json.loads((tmp_path / "v.json").read_text())
-    assert grid["elements"] == 2 and grid["data_keys"] == ["ddpg.actor_lr"] and grid["ms_per_step"] > 0
+    joint, first, second, total = json.loads((tmp_path / "v.json").read_text())
+    assert joint["elements"] == 2 and joint["data_keys"] == ["ddpg.actor_lr"] and joint["ms_per_step"] > 0
     assert (first["values"], second["values"]) == (["0.0001"], ["0.001"])
     assert total["compile_s"] == first["compile_s"] + second["compile_s"] and total["elements"] == 2
     assert "one program / one after another: step time" in capsys.readouterr().out

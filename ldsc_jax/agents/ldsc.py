@@ -23,7 +23,7 @@ from ldsc_jax import classifiers, replay
 from ldsc_jax.agents import options as opt
 from ldsc_jax.agents.config import LDSCConfig
 from ldsc_jax.agents.methods import get_method
-from ldsc_jax.agents.types import GridPadding, Problem, StepInfo
+from ldsc_jax.agents.types import JointPadding, Problem, StepInfo
 from ldsc_jax.learners import ddpg, dqn
 from ldsc_jax.learners.common import select
 from ldsc_jax.learners.types import SMDPTransition, Transition
@@ -151,12 +151,13 @@ class LDSC:
     """
 
     def __init__(self, config: LDSCConfig, env: PointMazeEnv, tree: SubgoalTree | None, method: str = "ldsc",
-                 padding: GridPadding | None = None):
+                 padding: JointPadding | None = None, run_steps: int | None = None):
         self.config, self.env, self.tree = config, env, tree
-        self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners()
+        # The run's step budget stretches the exploration schedules unless the config names its own.
+        self.ddpg_config, self.option_dqn_config, self.subgoal_dqn_config = config.scaled_learners(run_steps)
         self.S = env.n_subgoals
         self.method = get_method(method)
-        if not self.method.skill_chaining:
+        if not self.method.ldsc_agent:
             raise ValueError(f"method {method!r} has its own agent, not LDSC")
         if self.method.uses_tree and tree is None:
             raise ValueError(f"method {method!r} needs a subgoal tree")
@@ -199,7 +200,7 @@ class LDSC:
 
     def bind(self, problem: Problem) -> "LDSC":
         """This agent solving `problem` (arrays, possibly traced under vmap) instead of its own:
-        the agent of another element of the same padded grid, with that element's `settings`."""
+        the agent of another element of the same padded joint program, with that element's `settings`."""
         agent = copy.copy(self)
         agent.problem, agent.env = problem, self.env.bind(problem.env)
         for path, value in problem.settings.items():

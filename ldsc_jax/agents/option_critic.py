@@ -74,7 +74,7 @@ class OptionCriticConfig:
               "batch_size": "int >= 1", "gamma": "(0, 1]", "tau": "(0, 1]", "termination_reg": ">= 0",
               "entropy": ">= 0", "replay_capacity": "int >= 1", "eps_start": "[0, 1]", "eps_end": "[0, 1]",
               "eps_decay_steps": "int >= 1", "log_std_min": "finite", "log_std_max": "finite"}
-    # How a sweep varies each setting (see DDPGConfig.VARIES): Option-Critic trains outside the grid
+    # How a sweep varies each setting (see DDPGConfig.VARIES): Option-Critic trains outside the joint
     # program, so each value of any of its settings is a run of its own.
     VARIES = dict.fromkeys(RANGES, "program")
 
@@ -209,7 +209,7 @@ class OptionCritic:
     def __init__(self, config: OptionCriticConfig, env: PointMazeEnv):
         self.config, self.env = config, env
         self.T = 1   # one task: Option-Critic has no subgoal tree
-        self.problem = env.params   # what differs between the elements of a padded grid: the map
+        self.problem = env.params   # what differs between the elements of a padded joint program: the map
         self.O, self.A, self.obs_size = config.n_options, env.action_size, env.observation_size
         self.net = OptionNetwork(self.O, self.A, tuple(config.hidden), config.log_std_min, config.log_std_max)
         self.critic = IntraOptionCritic(self.O, tuple(config.critic_hidden))

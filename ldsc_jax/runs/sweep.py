@@ -1,19 +1,18 @@
-"""Sweeps: every (map, method) of a grid, all seeds of a run vmapped in one process; on the CPU
-the runs go side by side in worker processes.
+"""Sweeps: every (map, method) pair as a run, all seeds of a run vmapped in one process; on the
+CPU the runs go side by side in worker processes, on a GPU jointly as one program (runs.joint).
 
 Each run goes to OUT/MAP/METHOD (config.json, episodes.jsonl, evals.jsonl, summary.json,
 checkpoints/); the sweep writes OUT/sweep.json (the resolved settings), OUT/results.md and
 OUT/results.csv (Table I: success rate, completion time, average reward, wall-clock; mean,
 standard deviation, bootstrap interval and IQM over seeds; the probability that LDSC improves
 on each method), rewritten as each run finishes, and OUT/reward_curves.png (mean and 95%
-bootstrap band over seeds, one panel per map, one line per method).
+bootstrap band over seeds, one panel per map, one line per method), with `runs.table`.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import csv
 import dataclasses
 import json
 import multiprocessing
@@ -25,8 +24,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
-import numpy as np
-
 import envs_mjx
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides, config_from_dict
 from ldsc_jax.tree import load_map_tree
@@ -34,73 +31,93 @@ from ldsc_jax.agents.methods import get_method
 from ldsc_jax.checkpoint import RUN_FORMAT
 from ldsc_jax.runs.lock import RunLock
 from ldsc_jax.runs.loggers import check_loggers
-from ldsc_jax.runs.logs import read_rows, write_atomic
+from ldsc_jax.runs.logs import write_atomic
 from ldsc_jax.runs import vary as vary_lib
-from ldsc_jax.runs.grid import Cell, run_grid
+from ldsc_jax.runs.joint import Cell, run_joint
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
-from ldsc_jax.runs.spec import COUNTS, BadInput, RunSpec, with_schedule_budget
+from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag, run_options
+from ldsc_jax.runs.table import load_run, write_table
 from ldsc_jax.runs.validation import validate_config
 from ldsc_jax.sharding import is_primary_process
-from ldsc_jax.stats import (BOOTSTRAP_REPS, bootstrap_band, improvement_interval, probability_of_improvement,
-                            summarize)
 from ldsc_jax.train import make_train
 
-PAPER = {  # Table I of the paper: success rate %, time
-    ("point_maze", "dsc"): ("0 ± 0", "1063 ± 274"), ("point_maze", "ddpg"): ("0 ± 0", "1187 ± 116"),
-    ("point_maze", "option_critic"): ("0 ± 0", "1030 ± 147"), ("point_maze", "ldsc"): ("100 ± 0", "485 ± 174"),
-    ("four_rooms", "dsc"): ("86 ± 8", "1035 ± 479"), ("four_rooms", "ddpg"): ("0 ± 0", "1331 ± 355"),
-    ("four_rooms", "option_critic"): ("0 ± 0", "1181 ± 500"), ("four_rooms", "ldsc"): ("95 ± 2", "678 ± 208"),
-    ("e_maze", "dsc"): ("0 ± 0", "1345 ± 145"), ("e_maze", "ddpg"): ("0 ± 0", "1344 ± 83"),
-    ("e_maze", "option_critic"): ("0 ± 0", "960 ± 306"), ("e_maze", "ldsc"): ("100 ± 0", "86.5 ± 12.5"),
-    ("tunnel", "dsc"): ("0 ± 0", "1368 ± 370"), ("tunnel", "ddpg"): ("0 ± 0", "1527 ± 527"),
-    ("tunnel", "option_critic"): ("0 ± 0", "1349 ± 349"), ("tunnel", "ldsc"): ("81.8 ± 3.6", "906 ± 306"),
-}
+# The quick CPU sweep's runs (about 5 minutes on 2 cores, the two runs side by side).
+QUICK_RUN = RunSpec(seeds=5, episodes=200, chunk_steps=500, eval_every=20, eval_episodes=10, checkpoint_every=10)
 
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-    """The grid and the per-run settings; every field is a command-line option."""
+    """The sweep's runs and the settings they share; every field, and each option of `run`, is a
+    command-line option. sweep.json keeps it as one flat object (`sweep_to_dict`)."""
 
-    # Defaults: the quick CPU sweep (about 5 minutes on 2 cores, the two runs side by side).
+    # Defaults: the quick CPU sweep.
     maps: tuple[str, ...] = ("far_key",)
     methods: tuple[str, ...] = ("ldsc", "dsc")
-    seeds: int = 5                       # per run, vmapped
-    episodes: int = 200                  # per seed; a run ends when its slowest seed has them
-    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `episodes`, e.g. tunnel 700
-    max_steps: int = 2_000_000           # env steps per seed at most
-    chunk_steps: int = 500               # env steps per compiled chunk
-    eval_every: int = 20                 # chunks between greedy evaluations (and one at the end)
-    eval_episodes: int = 10              # greedy episodes per seed and task per evaluation
-    checkpoint_every: int = 10           # chunks between checkpoints (and one at the end)
-    base_seed: int = 0
+    run: RunSpec = QUICK_RUN             # every run's settings; `run.init_from`: each ldsc/dsc/ddpg run also
+                                         # runs from that checkpoint's options (METHOD+transfer)
+    episodes_per_map: tuple[tuple[str, int], ...] = ()   # overrides of `run.episodes`, e.g. tunnel 700
     tree: str | None = None              # a subgoal tree for LDSC (single-map sweeps)
-    init_from: str | None = None         # a run's checkpoint: each ldsc/dsc/ddpg run also runs from its options
     overrides: tuple[str, ...] = ("ddpg.hidden=[64,64]", "replay_capacity=20000", "smdp_capacity=2000")
-    loggers: tuple[str, ...] = ()        # every run also logs to these: "tensorboard", "wandb"
-    grid: bool | None = None             # the ldsc/dsc/ddpg runs of equal settings as one compiled program
-                                         # (runs.grid; OUT/grid) instead of one program (and process) per run;
-                                         # None: decided at the start (see `resolve_grid`), then kept
+    joint: bool | None = None            # the ldsc/dsc/ddpg runs of equal settings trained jointly, as one
+                                         # compiled program (runs.joint; OUT/joint), instead of one program (and
+                                         # process) per run; None: decided at the start (`resolve_joint`), then kept
     vary: tuple[tuple[str, tuple[str, ...]], ...] = ()   # settings swept over (runs.vary): every combination
                                          # of their values is a run of each (map, method)
 
 
+PAPER_MAPS = ("point_maze", "four_rooms", "e_maze", "tunnel")
 PRESETS = {
     "quick": SweepConfig(),
-    "paper": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
-                         methods=("dsc", "ddpg", "option_critic", "ldsc"), seeds=8, episodes=500,
-                         episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=25,
-                         checkpoint_every=10, overrides=()),
-    # The paper's grid as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
+    "paper": SweepConfig(maps=PAPER_MAPS, methods=("dsc", "ddpg", "option_critic", "ldsc"),
+                         run=dataclasses.replace(QUICK_RUN, seeds=8, episodes=500, chunk_steps=1000, eval_every=25,
+                                                 checkpoint_every=10),
+                         episodes_per_map=(("tunnel", 700),), overrides=()),
+    # The paper's table as a 2-core CPU can train it (docs/RESULTS.md, "Table I"): the
     # Point Maze evidence's [64, 64] DDPG networks and evaluation cadence, seeds never used for tuning,
     # every run its own process (two at once, one pinned to each core).
-    "paper-cpu": SweepConfig(maps=("point_maze", "four_rooms", "e_maze", "tunnel"),
-                             methods=("ldsc", "dsc", "ddpg", "option_critic"), seeds=8, episodes=500,
-                             episodes_per_map=(("tunnel", 700),), chunk_steps=1000, eval_every=50,
-                             eval_episodes=10, checkpoint_every=5, base_seed=2026,
+    "paper-cpu": SweepConfig(maps=PAPER_MAPS, methods=("ldsc", "dsc", "ddpg", "option_critic"),
+                             run=dataclasses.replace(QUICK_RUN, seeds=8, episodes=500, chunk_steps=1000,
+                                                     eval_every=50, eval_episodes=10, checkpoint_every=5,
+                                                     base_seed=2026),
+                             episodes_per_map=(("tunnel", 700),),
                              overrides=("ddpg.hidden=[64,64]", "option_critic.hidden=[64,64]",
-                                        "option_critic.critic_hidden=[64,64]"), grid=False),
+                                        "option_critic.critic_hidden=[64,64]"), joint=False),
 }
+
+
+def sweep_to_dict(sweep: SweepConfig) -> dict[str, Any]:
+    """`sweep` as one flat object, as sweep.json and `--config` files hold it: its own fields and,
+    in place of `run`, the run's options."""
+    own = {f.name: getattr(sweep, f.name) for f in dataclasses.fields(sweep) if f.name != "run"}
+    run = {f.name: getattr(sweep.run, f.name) for f in run_options()}
+    return {"maps": own.pop("maps"), "methods": own.pop("methods"), **run, **own}
+
+
+def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
+    """The SweepConfig of a flat object (`sweep_to_dict`, as sweep.json keeps it); fields it lacks
+    take the defaults, but for `joint`: False (sweeps written before the joint program ran one
+    program per run; earlier sweep.json files call it `grid`). TypeError for a field that is
+    neither the sweep's nor a run option."""
+    data = dict(data)
+    names = {f.name for f in run_options()}
+    run = dataclasses.replace(QUICK_RUN, **{k: data.pop(k) for k in list(data) if k in names})
+    if "grid" in data:
+        data["joint"] = data.pop("grid")
+    data.setdefault("joint", False)
+    for key in ("maps", "methods", "overrides"):
+        if key in data:
+            data[key] = tuple(data[key])
+    if "episodes_per_map" in data:
+        data["episodes_per_map"] = tuple((m, int(n)) for m, n in data["episodes_per_map"])
+    if "vary" in data:
+        data["vary"] = vary_lib.from_saved(data["vary"])
+    return SweepConfig(**data, run=run)
+
+
+def sweep_fields() -> set[str]:
+    """The names of a flat sweep object's fields (`sweep_to_dict`)."""
+    return set(sweep_to_dict(SweepConfig()))
 
 
 def run_config(sweep: SweepConfig, map_name: str, method: str, label: str | None = None):
@@ -111,22 +128,22 @@ def run_config(sweep: SweepConfig, map_name: str, method: str, label: str | None
 
 
 def run_spec(sweep: SweepConfig, map_name: str, init_from: str | None = None) -> RunSpec:
-    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.episodes)
-    return RunSpec(seeds=sweep.seeds, episodes=episodes, max_steps=sweep.max_steps, chunk_steps=sweep.chunk_steps,
-                   eval_every=sweep.eval_every, eval_episodes=sweep.eval_episodes,
-                   checkpoint_every=sweep.checkpoint_every, base_seed=sweep.base_seed, init_from=init_from,
-                   loggers=sweep.loggers)
+    """The settings of a run of `map_name`: the sweep's, with the map's episodes and `init_from`."""
+    episodes = dict(sweep.episodes_per_map).get(map_name, sweep.run.episodes)
+    return dataclasses.replace(sweep.run, episodes=episodes, init_from=init_from)
 
 
-def grid(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
+def sweep_runs(sweep: SweepConfig) -> list[tuple[str, str, str, str | None]]:
     """(map, method, label, init_from) of every run; with `init_from`, a transferable method runs
-    from scratch (label METHOD) and from the checkpoint's options (METHOD+transfer), same seeds."""
+    from scratch (label METHOD) and from the checkpoint's options (METHOD+transfer), same seeds;
+    with `vary`, each of those once per combination of the settings its method reads
+    (METHOD@KEY=VALUE,...)."""
     cells = []
     for map_name in sweep.maps:
         for method in sweep.methods:
             cells.append((map_name, method, method, None))
-            if sweep.init_from and get_method(method).transferable:
-                cells.append((map_name, method, f"{method}+transfer", sweep.init_from))
+            if sweep.run.init_from and get_method(method).transferable:
+                cells.append((map_name, method, f"{method}+transfer", sweep.run.init_from))
     return vary_lib.expand(sweep.vary, cells)
 
 
@@ -139,32 +156,30 @@ def validate(sweep: SweepConfig) -> None:
             get_method(method)
         except ValueError as err:
             raise BadInput(str(err)) from None
-    for field in COUNTS:
-        if getattr(sweep, field) < 1:
-            raise BadInput(f"--{field.replace('_', '-')} must be a positive integer, got {getattr(sweep, field)}")
-    check_loggers(sweep.loggers)
+    check_loggers(sweep.run.loggers)
     if sweep.tree and len(sweep.maps) > 1:
         raise BadInput("--tree applies to one map; give a single --maps entry with it")
-    if sweep.init_from:
-        check_checkpoint(Path(sweep.init_from), "--init-from")
+    if sweep.run.init_from:
+        check_checkpoint(Path(sweep.run.init_from), "--init-from")
     for key, _ in sweep.vary:
         if not any(vary_lib.applies(key, m) for m in sweep.methods):
             raise BadInput(f"--vary {key}: no method of the sweep reads it; add option_critic to --methods or "
                            "drop the --vary")
-    for map_name, method, label, init_from in grid(sweep):
+    for map_name, method, label, init_from in sweep_runs(sweep):
         config = run_config(sweep, map_name, method, label)
         validate_config(config)
+        run_spec(sweep, map_name, init_from)          # the map's episodes are a count of the run too
         if init_from:
-            check_init_from(make_train(config, sweep.seeds), Path(init_from))
+            check_init_from(make_train(config, sweep.run.seeds), Path(init_from))
 
 
 def check_resumed(sweep: SweepConfig, given: dict[str, Any], overrides=()) -> None:
     """BadInput naming every setting given again to the resumed `sweep` with another value
-    (`given`: SweepConfig fields; `overrides`: --set items): a resumed sweep keeps the settings
+    (`given`: fields of `sweep_to_dict`; `overrides`: --set items): a resumed sweep keeps the settings
     it started with."""
-    flag = lambda name: "--seed" if name == "base_seed" else f"--{name.replace('_', '-')}"
-    differ = [f"{flag(k)} {v}" for k, v in given.items()
-              if (tuple(dict.fromkeys(v)) if isinstance(v, list) else v) != getattr(sweep, k)]
+    saved = sweep_to_dict(sweep)
+    differ = [f"{option_flag(k)} {v}" for k, v in given.items()
+              if (tuple(dict.fromkeys(v)) if isinstance(v, list) else v) != saved[k]]
     differ += [f"--set {o}" for o in overrides if o not in sweep.overrides]
     if differ:
         raise BadInput(f"a resumed sweep keeps the settings it started with (its sweep.json), but got "
@@ -230,7 +245,7 @@ def _run_cell(config, spec: RunSpec, run_dir: Path, resume: bool, desc: str, dev
 def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: bool = True,
               devices: int | None = None, jobs: int | None = None,
               on_start: Callable[[], None] | None = None) -> list[dict[str, Any]]:
-    """Run the grid into `out` (skipping finished runs when resuming) and write the summaries.
+    """Train the sweep's runs into `out` (skipping finished runs when resuming) and write the summaries.
     `devices`: how many devices share each run's seeds (None: all). `jobs`: runs trained at
     once, each in its own process (None: `default_jobs`); a run's results do not depend on it.
     `on_start` is called once the sweep holds its folder, before the first run."""
@@ -241,33 +256,37 @@ def sweep_run(sweep: SweepConfig, out: Path, resume: bool = False, progress: boo
         return _sweep_run(sweep, out, resume, progress, devices, jobs)
 
 
-def resolve_grid(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
-    """`sweep` with `grid` decided: one program per group of equal settings, unless the runs
+def resolve_joint(sweep: SweepConfig, jobs: int | None = None) -> SweepConfig:
+    """`sweep` with `joint` decided: one program per group of equal settings, unless the runs
     would train side by side in several worker processes (a CPU with several cores, or
     `jobs` > 1), which on a 2-core CPU is faster (the quick preset: 241 s against 282 s)."""
-    if sweep.grid is not None:
+    if sweep.joint is not None:
         return sweep
     if vary_lib.kinds_of(sweep.vary)[0]:        # settings varied as data: their point is one program
-        return dataclasses.replace(sweep, grid=True)
-    return dataclasses.replace(sweep, grid=(jobs or default_jobs(len(grid(sweep)))) == 1)
+        return dataclasses.replace(sweep, joint=True)
+    return dataclasses.replace(sweep, joint=(jobs or default_jobs(len(sweep_runs(sweep)))) == 1)
 
 
-def grid_groups(sweep: SweepConfig) -> list[list[int]]:
-    """The cells (indices into `grid(sweep)`) that train as one program each: the ldsc, dsc and
-    ddpg cells from scratch whose run settings and resolved agent settings are equal (with
-    `sweep.grid`; none without). Option-Critic and transfer cells run on their own."""
-    if not sweep.grid:       # False, or None (undecided: see resolve_grid)
+def joint_groups(sweep: SweepConfig) -> list[list[int]]:
+    """The runs (indices into `sweep_runs(sweep)`) that train jointly, as one program each: the
+    ldsc, dsc and ddpg runs from scratch whose run settings, agent settings and exploration
+    schedules are equal (with `sweep.joint`; none without), but for the settings `sweep.vary`
+    varies as data (with schedule_steps among them, the schedules too). Option-Critic and
+    transfer runs train on their own."""
+    if not sweep.joint:       # False, or None (undecided: see resolve_joint)
         return []
     groups: dict[str, list[int]] = {}
-    for i, (map_name, method, label, init_from) in enumerate(grid(sweep)):
-        if init_from or not get_method(method).skill_chaining:
+    data = vary_lib.joint_data_keys(sweep.vary)
+    for i, (map_name, method, label, init_from) in enumerate(sweep_runs(sweep)):
+        if init_from or not get_method(method).ldsc_agent:
             continue
-        spec = run_spec(sweep, map_name)
-        config = with_schedule_budget(run_config(sweep, map_name, method, label), spec)
+        spec, config = run_spec(sweep, map_name), run_config(sweep, map_name, method, label)
+        schedule = (None if "schedule_steps" in data else
+                    config.agent.schedule_length(spec.planned(config).step_budget))
         tasks = len(load_map_tree(envs_mjx.load_spec(map_name), config.tree).tasks) if get_method(method).uses_tree else 1
         agent = vary_lib.group_agent(sweep.vary, dataclasses.asdict(config.agent))
-        key = json.dumps([dataclasses.asdict(spec), agent, dataclasses.asdict(config.physics),
-                          tasks], sort_keys=True, default=str)
+        key = json.dumps([dataclasses.asdict(spec), agent, schedule,
+                          dataclasses.asdict(config.physics), tasks], sort_keys=True, default=str)
         groups.setdefault(key, []).append(i)
     return list(groups.values())
 
@@ -279,15 +298,23 @@ def load_sweep_config(out: Path) -> SweepConfig:
                       fix="start the sweep over in another --out")
 
 
-def started_grid_configs(grid_dir: Path) -> dict[str, ExperimentConfig]:
-    """{"MAP/LABEL": config} of the grid started in `grid_dir` (none if it was not), so that a
-    resumed grid keeps the settings it was started with whatever defaults changed since."""
-    if not (grid_dir / "config.json").exists():
+def joint_dir(out: Path, k: int) -> Path:
+    """The folder of the sweep's `k`th joint program: OUT/joint, OUT/joint1, ... (OUT/grid,
+    OUT/grid1, ... in sweeps started by earlier versions)."""
+    suffix = "" if k == 0 else str(k)
+    earlier = out / f"grid{suffix}"
+    return earlier if earlier.is_dir() else out / f"joint{suffix}"
+
+
+def started_joint_configs(joint: Path) -> dict[str, ExperimentConfig]:
+    """{"MAP/LABEL": config} of the joint program started in `joint` (none if it was not), so
+    that a resumed one keeps the settings it was started with whatever defaults changed since."""
+    if not (joint / "config.json").exists():
         return {}
-    # keyed by map/label, the cell folder's last two parts (the sweep folder may have moved)
-    return read_saved(grid_dir / "config.json", "the grid's settings",
+    # keyed by map/label, the run folder's last two parts (the sweep folder may have moved)
+    return read_saved(joint / "config.json", "the joint program's settings",
                       lambda saved: {Path(c["run_dir"]).parent.name + "/" + Path(c["run_dir"]).name:
-                                     config_from_dict(c["config"]) for c in saved["grid"]},
+                                     config_from_dict(c["config"]) for c in saved.get("cells", saved.get("grid"))},
                       fix="start the sweep over in another --out")
 
 
@@ -323,29 +350,30 @@ def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
 
 
 def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dict[str, Any]]:
-    sweep = resolve_grid(sweep, jobs)
+    sweep = resolve_joint(sweep, jobs)
     if not resume and is_primary_process():
-        write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **dataclasses.asdict(sweep)}, indent=2))
+        write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **sweep_to_dict(sweep)}, indent=2))
     summaries: dict[int, dict[str, Any]] = {}
-    cells = grid(sweep)
-    in_grid = set()
-    for k, group in enumerate(grid_groups(sweep)):
-        in_grid.update(group)
+    cells = sweep_runs(sweep)
+    joint = set()
+    for k, group in enumerate(joint_groups(sweep)):
+        joint.update(group)
         dirs = [out / Path(cells[i][0]).stem / cells[i][2] for i in group]
         if all((d / "summary.json").exists() for d in dirs):
             summaries.update({i: json.loads((d / "summary.json").read_text()) for i, d in zip(group, dirs)})
             continue
-        grid_dir = out / ("grid" if k == 0 else f"grid{k}")
-        started = started_grid_configs(grid_dir)
+        folder = joint_dir(out, k)
+        started = started_joint_configs(folder)
         members = [Cell(started.get(f"{d.parent.name}/{d.name}") or run_config(sweep, *cells[i][:3]), d,
                         f"{Path(cells[i][0]).stem}/{cells[i][2]}") for i, d in zip(group, dirs)]
-        done = run_grid(members, run_spec(sweep, cells[group[0]][0]), grid_dir,
-                        resume=resume and (grid_dir / "config.json").exists(), progress=progress, devices=devices)
+        done = run_joint(members, run_spec(sweep, cells[group[0]][0]), folder,
+                         resume=resume and (folder / "config.json").exists(), progress=progress, devices=devices,
+                         data_keys=vary_lib.joint_data_keys(sweep.vary))
         summaries.update(zip(group, done))
     pending = []
     for i, (map_name, method, label, init_from) in enumerate(cells):
         run_dir = out / Path(map_name).stem / label
-        if i in in_grid:
+        if i in joint:
             continue
         if (run_dir / "summary.json").exists():
             summaries[i] = json.loads((run_dir / "summary.json").read_text())
@@ -404,7 +432,7 @@ def export_results(out: Path, dest: Path) -> list[str]:
         if (out / name).exists():
             shutil.copyfile(out / name, dest / name)
     done = []
-    for map_name, _, label, _ in grid(sweep):
+    for map_name, _, label, _ in sweep_runs(sweep):
         run_dir, copy = out / Path(map_name).stem / label, dest / Path(map_name).stem / label
         if not (run_dir / "summary.json").exists():
             continue
@@ -412,7 +440,11 @@ def export_results(out: Path, dest: Path) -> list[str]:
         for name in EXPORTED:
             if (run_dir / name).exists():
                 shutil.copyfile(run_dir / name, copy / name)
-        (copy / "episodes.jsonl.gz").write_bytes(gzip.compress((run_dir / "episodes.jsonl").read_bytes(), mtime=0))
+        log = run_dir / "episodes.jsonl"
+        if log.exists():
+            (copy / "episodes.jsonl.gz").write_bytes(gzip.compress(log.read_bytes(), mtime=0))
+        else:                               # a run that was itself exported: its log is gzipped already
+            shutil.copyfile(log.with_name(log.name + ".gz"), copy / "episodes.jsonl.gz")
         done.append(f"{Path(map_name).stem}/{label}")
     write_results(dest, sweep)
     return done
@@ -434,68 +466,13 @@ def died_message(workers: list, unfinished: list[Path]) -> str:
     return "; ".join(died) + "; the other unfinished runs were stopped, their checkpoints intact"
 
 
-def load_run(run_dir: Path, map_name: str, label: str) -> dict[str, Any]:
-    """A finished run's summary and episodes, as `table_rows` takes them."""
-    summary = json.loads((run_dir / "summary.json").read_text())
-    log = run_dir / "episodes.jsonl"
-    episodes = read_rows(log if log.exists() else log.with_name(log.name + ".gz"))   # an exported run's is gzipped
-    return dict(map=map_name, method=label, summary=summary, episodes=episodes)
-
-
 def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
     runs = []
-    for map_name, _, label, _ in grid(sweep):
+    for map_name, _, label, _ in sweep_runs(sweep):
         run_dir = out / Path(map_name).stem / label
         if (run_dir / "summary.json").exists():
             runs.append(load_run(run_dir, Path(map_name).stem, label))
     return runs
-
-
-def episodes_to(episodes: list[dict], seed: int, level: float = 0.9, window: int = 10) -> float:
-    """First training episode of `seed` at which the success rate of the last `window` episodes
-    reaches `level` (NaN if never)."""
-    success = np.array([e["success"] for e in episodes if e["seed"] == seed], float)
-    if len(success) < window:
-        return float("nan")
-    hit = np.nonzero(np.convolve(success, np.ones(window) / window, mode="valid") >= level - 1e-9)[0]
-    return float(hit[0] + window) if len(hit) else float("nan")
-
-
-def table_rows(runs: list[dict[str, Any]], step_seconds: float = 0.1, last: int = 50) -> list[dict[str, Any]]:
-    """Table I rows: the final greedy evaluation and the training episodes, summarised over
-    seeds (mean, std, 95% interval of the mean)."""
-    rows = []
-    for r in runs:
-        ev = r["summary"]["final_eval"]
-        success = np.array(ev["success_rate"], float) * 100      # frozen seeds: null, NaN here, skipped
-        steps = np.array(ev["steps"], float)
-        seeds = r["summary"]["seeds"]
-        frozen = {int(s) for s in r["summary"].get("frozen_seeds", {})}        # left out of every mean
-        by_seed = [[e for e in r["episodes"] if e["seed"] == s] if s not in frozen else [] for s in range(seeds)]
-        returns = np.array([np.mean([e["episode_return"] for e in eps]) if eps else np.nan for eps in by_seed])
-        train_success = np.array([100 * np.mean([e["success"] for e in eps[-last:]]) if eps else np.nan
-                                  for eps in by_seed])
-        to90 = np.array([episodes_to(r["episodes"], s) if s not in frozen else np.nan for s in range(seeds)])
-        sr, st, rw, ts = summarize(success), summarize(steps), summarize(returns), summarize(train_success)
-        rows.append(dict(map=r["map"], method=r["method"], seeds=seeds,
-                         eval_episodes=ev.get("eval_episodes"),
-                         success_mean=sr["mean"], success_std=sr["std"], success_ci_low=sr["ci_low"],
-                         success_ci_high=sr["ci_high"], success_iqm=sr["iqm"],
-                         success_per_seed=" ".join("-" if not np.isfinite(v) else f"{v:.0f}" for v in success),
-                         steps_mean=st["mean"], steps_std=st["std"], steps_ci_low=st["ci_low"],
-                         steps_ci_high=st["ci_high"],
-                         sim_seconds_mean=st["mean"] * step_seconds, sim_seconds_std=st["std"] * step_seconds,
-                         train_success_last_mean=ts["mean"], train_success_last_std=ts["std"],
-                         train_success_last_iqm=ts["iqm"],
-                         avg_reward_mean=rw["mean"], avg_reward_std=rw["std"],
-                         episodes_to_90_mean=np.nanmean(to90) if np.isfinite(to90).any() else float("nan"),
-                         seeds_reaching_90=int(np.isfinite(to90).sum()),
-                         episodes=int(min(r["summary"]["episodes_per_seed"])),
-                         episodes_max=int(max(r["summary"]["episodes_per_seed"])),
-                         env_steps_per_seed=r["summary"]["env_steps_per_seed"],
-                         frozen_seeds=len(frozen),
-                         wall_s=r["summary"]["train_wall_s"], compile_s=r["summary"].get("compile_s", float("nan"))))
-    return rows
 
 
 def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None:
@@ -505,166 +482,26 @@ def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None
     runs = load_runs(out, sweep)
     if not runs:
         return
-    rows = table_rows(runs)
-    with (out / "results.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = settings_lines(sweep) + [
-        "", "| map | method | greedy success % (95% CI) | IQM | per seed | completion time (steps) | "
-        "training success, last 50 % | average reward | episodes to 90% (seeds) | episodes per seed | "
-        "env steps / seed | training wall (s) | compile (s) | paper success % | paper time |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        paper = PAPER.get((r["map"], r["method"]), ("-", "-"))
-        to90 = "never" if not r["seeds_reaching_90"] else f"{r['episodes_to_90_mean']:.0f} ({r['seeds_reaching_90']})"
-        ci = f" ({r['success_ci_low']:.0f}-{r['success_ci_high']:.0f})" if np.isfinite(r["success_ci_low"]) else ""
-        frozen = f" ({r['frozen_seeds']} of {r['seeds']} seeds frozen: NaN)" if r["frozen_seeds"] else ""
-        episodes = str(r["episodes"]) if r["episodes"] == r["episodes_max"] else f"{r['episodes']}-{r['episodes_max']}"
-        lines.append(f"| {r['map']} | {r['method']}{frozen} | {r['success_mean']:.1f} ± {r['success_std']:.1f}{ci} | "
-                     f"{r['success_iqm']:.1f} | {r['success_per_seed']} | "
-                     f"{r['steps_mean']:.0f} ± {r['steps_std']:.0f} | {r['train_success_last_mean']:.1f} ± "
-                     f"{r['train_success_last_std']:.1f} | {r['avg_reward_mean']:.1f} ± {r['avg_reward_std']:.1f} | "
-                     f"{to90} | {episodes} | {r['env_steps_per_seed']} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | "
-                     f"{paper[0]} | {paper[1]} |")
-    n_eval = rows[0]["eval_episodes"]
-    lines += ["", f"Greedy success and completion time come from the final greedy evaluation ({n_eval or '?'} "
-              "episodes per seed and task; failed episodes count as the time limit). ± is the standard deviation "
-              "over seeds; the brackets are the 95% percentile interval of the mean by stratified bootstrap over "
-              f"seeds ({BOOTSTRAP_REPS:,} resamples); IQM is the interquartile mean over seeds (Agarwal et al., "
-              "NeurIPS 2021, as in `rliable`); per seed lists each seed's greedy success %. Training success is "
-              "each seed's last 50 training episodes (exploring); average reward is the mean training-episode "
-              "return; episodes to 90% is the first training episode at which the last 10 episodes' success rate "
-              "reaches 90%, averaged over the seeds that got there (their count in brackets); episodes per seed is "
-              "the range over seeds (a run stops once its slowest seed has its budget, so faster seeds have "
-              "more). Training wall is the time spent in training chunks and compile the seconds spent compiling "
-              "them (every restart's). Paper columns: Table I of the LDSC paper; its 'Time (s)' is not defined "
-              "there (some of its values exceed the 1,000-step limit), so it is not comparable with ours."]
-    lines += improvement_table(runs)
-    lines += task_table(runs)
-    lines += vary_lib.setting_tables(runs, sweep.vary, out)
-    missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in grid(sweep)
+    footer = vary_lib.setting_tables(runs, sweep.vary, out)
+    missing = [f"{Path(m).stem}/{label}" for m, _, label, _ in sweep_runs(sweep)
                if not (out / Path(m).stem / label / "summary.json").exists()]
     if missing:
-        lines += ["", f"Not finished yet ({len(missing)} of {len(grid(sweep))} runs): {', '.join(missing)}."]
+        footer += ["", f"Not finished yet ({len(missing)} of {len(sweep_runs(sweep))} runs): {', '.join(missing)}."]
     wall, invocations = sweep_wall_time(out, running_s)
     if invocations:
-        lines += ["", f"Sweep wall time{' so far' if missing else ''}: {wall:,.0f} s ({invocations} invocation"
-                  f"{'s' if invocations > 1 else ''} of the sweep; `{SWEEP_TIME}` lists each)."]
-    write_atomic(out / "results.md", "\n".join(lines) + "\n")
-    plot_curves(runs, out / "reward_curves.png")
+        footer += ["", f"Sweep wall time{' so far' if missing else ''}: {wall:,.0f} s ({invocations} invocation"
+                   f"{'s' if invocations > 1 else ''} of the sweep; `{SWEEP_TIME}` lists each)."]
+    write_table(out, runs, settings_lines(sweep), footer)
 
 
 def settings_lines(sweep: SweepConfig) -> list[str]:
     """The results file's header: what every run of the sweep shares."""
     per_map = ", ".join(f"{Path(m).stem} {n}" for m, n in sweep.episodes_per_map)
-    budget = f"{sweep.episodes} training episodes per seed" + (f" ({per_map})" if per_map else "")
-    seeds = f"seeds {sweep.base_seed}-{sweep.base_seed + sweep.seeds - 1}" if sweep.seeds > 1 else f"seed {sweep.base_seed}"
+    run = sweep.run
+    budget = f"{run.episodes} training episodes per seed" + (f" ({per_map})" if per_map else "")
+    seeds = f"seeds {run.base_seed}-{run.base_seed + run.seeds - 1}" if run.seeds > 1 else f"seed {run.base_seed}"
     overrides = ", ".join(f"`{o}`" for o in sweep.overrides) or "none (the defaults as they ship)"
-    return [f"Settings: {sweep.seeds} seeds per run ({seeds}, vmapped); budget {budget}: a run stops once its "
-            f"slowest seed has finished them, or after {sweep.max_steps:,} env steps per seed; {sweep.chunk_steps} "
-            f"env steps per chunk, a greedy evaluation of {sweep.eval_episodes} episodes per seed every "
-            f"{sweep.eval_every} chunks and at the end. Settings changed from the defaults: {overrides}."]
-
-
-def improvement_table(runs: list[dict[str, Any]]) -> list[str]:
-    """Markdown lines of the probability that LDSC improves on each other method of its map (final
-    greedy success per seed and task), with its 95% interval by independent stratified bootstrap."""
-    lines = []
-    for map_name in dict.fromkeys(r["map"] for r in runs):
-        here = {r["method"]: r for r in runs if r["map"] == map_name}
-        if "ldsc" not in here:
-            continue
-        for label, other in here.items():
-            if label == "ldsc":
-                continue
-            x, y = success_scores(here["ldsc"]), success_scores(other)
-            if x.shape[1] != y.shape[1]:
-                continue                       # a baseline without the tree's tasks
-            low, high = improvement_interval(x, y)
-            lines.append(f"| {map_name} | {label} | {probability_of_improvement(x, y):.2f} ({low:.2f}-{high:.2f}) |")
-    if not lines:
-        return []
-    return ["", "Probability that LDSC improves on a method (P(X > Y) + P(X = Y) / 2 for a seed of LDSC and a seed "
-            "of the other method, final greedy success; 95% interval by independent stratified bootstrap):", "",
-            "| map | against | P(LDSC better) (95% CI) |", "|---|---|---|", *lines]
-
-
-def success_scores(run: dict[str, Any]) -> np.ndarray:
-    """[seeds, tasks] final greedy success % of a run (one task unless its tree has several);
-    frozen seeds are NaN, which the estimators leave out."""
-    ev = run["summary"]["final_eval"]
-    columns = [t["success_rate"] for t in ev["by_task"]] if "by_task" in ev else [ev["success_rate"]]
-    return 100 * np.array([[np.nan if v is None else v for v in col] for col in columns], float).T
-
-
-def task_table(runs: list[dict[str, Any]]) -> list[str]:
-    """Markdown lines of the final greedy success per task, for runs whose tree has several tasks."""
-    multi = [r for r in runs if "by_task" in r["summary"]["final_eval"]]
-    if not multi:
-        return []
-    lines = ["", "Per task (final greedy evaluation; success means one of the task's plans was followed to the goal):",
-             "", "| map | method | task | instruction | success rate % (95% CI) | IQM | completion time (steps) | "
-             "episodes of the task to 90% (seeds) |", "|---|---|---|---|---|---|---|---|"]
-    for r in multi:
-        seeds = r["summary"]["seeds"]
-        for t in r["summary"]["final_eval"]["by_task"]:
-            success = summarize(100 * np.array([np.nan if v is None else v for v in t["success_rate"]], float))
-            steps = np.array([np.nan if v is None else v for v in t["steps"]], float)
-            own = [e for e in r["episodes"] if e.get("task", 0) == t["task"]]
-            to90 = np.array([episodes_to(own, s) for s in range(seeds)])
-            reach = "never" if not np.isfinite(to90).any() else f"{np.nanmean(to90):.0f} ({np.isfinite(to90).sum()})"
-            lines.append(f"| {r['map']} | {r['method']} | {t['task']} | {t['instruction']} | "
-                         f"{success['mean']:.1f} ± {success['std']:.1f} ({success['ci_low']:.0f}-"
-                         f"{success['ci_high']:.0f}) | {success['iqm']:.1f} | {np.nanmean(steps):.0f} ± "
-                         f"{np.nanstd(steps):.0f} | "
-                         f"{reach} |")
-    return lines
-
-
-def reward_curves(episodes: list[dict], seeds: int, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                            np.ndarray]:
-    """(episode index, mean, low, high) of the moving-average return over seeds: the mean and its
-    95% interval by bootstrap over seeds, up to the episode count of the seed with fewest."""
-    per_seed = [np.array([e["episode_return"] for e in episodes if e["seed"] == s]) for s in range(seeds)]
-    per_seed = [x for x in per_seed if len(x)]           # a frozen seed has no rows
-    n = min((len(x) for x in per_seed), default=0)
-    if n == 0:
-        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
-    smooth = np.stack([np.convolve(x[:n], np.ones(window) / window, mode="valid") if n >= window else x[:n]
-                       for x in per_seed])
-    mean, low, high = bootstrap_band(smooth)
-    return np.arange(len(mean)), mean, low, high
-
-
-def plot_curves(runs: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    maps = list(dict.fromkeys(r["map"] for r in runs))
-    fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.4), squeeze=False)
-    for ax, map_name in zip(axes[0], maps):
-        for r in (r for r in runs if r["map"] == map_name):
-            x, mean, low, high = reward_curves(r["episodes"], r["summary"]["seeds"])
-            ax.plot(x, mean, label=r["method"])
-            ax.fill_between(x, low, high, alpha=0.25)
-        ax.set_title(map_name)
-        ax.set_xlabel("episode")
-        ax.set_ylabel("episode return")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def sweep_from_dict(data: dict[str, Any]) -> SweepConfig:
-    """The SweepConfig of `dataclasses.asdict(sweep)` (as sweep.json keeps it)."""
-    data = dict(data)
-    for key in ("maps", "methods", "overrides"):
-        data[key] = tuple(data[key])
-    data["loggers"] = tuple(data.get("loggers", ()))
-    data["episodes_per_map"] = tuple((m, int(n)) for m, n in data.get("episodes_per_map", ()))
-    data.setdefault("grid", False)    # sweeps written before the grid program ran one program per run
-    data["vary"] = vary_lib.from_saved(data.get("vary"))
-    return SweepConfig(**data)
+    return [f"Settings: {run.seeds} seeds per run ({seeds}, vmapped); budget {budget}: a run stops once its "
+            f"slowest seed has finished them, or after {run.max_steps:,} env steps per seed; {run.chunk_steps} "
+            f"env steps per chunk, a greedy evaluation of {run.eval_episodes} episodes per seed every "
+            f"{run.eval_every} chunks and at the end. Settings changed from the defaults: {overrides}."]

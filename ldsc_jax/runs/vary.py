@@ -4,9 +4,10 @@ run of each (map, method), in its own folder OUT/MAP/METHOD@KEY=VALUE,KEY=VALUE.
 Each setting's kind is declared beside it (`VARIES` of its config class, read by
 `ldsc_jax.agents.config.setting_kinds`): the values of a "data" setting (a learning rate, a
 schedule, a count compared at run time) are per-element data of one compiled program, so the
-combinations train side by side in one grid; each value of a "program" setting (a width, a
-capacity, the physics) is a program of its own. The sweep's results gain one table per varied
-setting, its values side by side over every run and seed that has them.
+combinations train side by side in one joint program (`ldsc_jax.runs.joint`); each value of a
+"program" setting (a width, a capacity, the physics) is a program of its own. The sweep's
+results gain one table per varied setting, its values side by side over every run and seed
+that has them.
 """
 
 from __future__ import annotations
@@ -164,15 +165,23 @@ def kinds_of(vary: Vary) -> tuple[list[str], list[str]]:
     return [k for k, _ in vary if kinds[k] == "data"], [k for k, _ in vary if kinds[k] != "data"]
 
 
-def describe(vary: Vary, grid: bool, runs: int) -> str:
+def joint_data_keys(vary: Vary) -> tuple[str, ...]:
+    """The settings that are each element's data in a joint program of a sweep with `vary`: those
+    it varies as data, and schedule_steps where it varies the time limit (a run's step budget,
+    which stretches its exploration schedules unless schedule_steps is given, follows it)."""
+    data = kinds_of(vary)[0]
+    return tuple(dict.fromkeys([*data, *(["schedule_steps"] if "time_limit" in data else [])]))
+
+
+def describe(vary: Vary, joint: bool, runs: int) -> str:
     """One line: how the varied settings split the sweep's `runs` runs into programs."""
     data, program = kinds_of(vary)
     values = dict(vary)
     parts = []
     if data:
         parts.append(f"{', '.join(f'{k} x{len(values[k])}' for k in data)} as data in one program"
-                     if grid else f"{', '.join(f'{k} x{len(values[k])}' for k in data)} as data, but every run is "
-                     "its own program (--no-grid)")
+                     if joint else f"{', '.join(f'{k} x{len(values[k])}' for k in data)} as data, but every run "
+                     "is its own program (--no-joint)")
     if program:
         n = int(np.prod([len(values[k]) for k in program]))
         parts.append(f"{', '.join(f'{k} x{len(values[k])}' for k in program)} as {n} programs")
