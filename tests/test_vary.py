@@ -184,6 +184,21 @@ def test_vary_labels_runs_and_splits_programs_by_kind():
     assert sweep_lib.sweep_from_dict(saved) == sweep
 
 
+def test_a_config_files_vary_is_read_as_the_option_reads_it(tmp_path, capsys):
+    """A --config file's `vary` (sweep.json's form) is parsed and checked as --vary is, and a
+    --vary given beside it replaces it."""
+    config = tmp_path / "sweep.json"
+    config.write_text(json.dumps({"methods": ["ldsc"], "vary": [["ddpg.actor_lr", ["1e-4", "3e-4"]]]}))
+    sweep = sweep_mod.parse_args(["--config", str(config), "--out", str(tmp_path / "a")])[0]
+    assert sweep.vary == (("ddpg.actor_lr", ("0.0001", "0.0003")),)
+    assert sweep_lib.sweep_to_dict(sweep)["vary"] == sweep.vary
+    again = sweep_mod.parse_args(["--config", str(config), "--vary", "gamma=0.9,0.95", "--out", str(tmp_path / "b")])
+    assert again[0].vary == (("gamma", ("0.9", "0.95")),)
+    config.write_text(json.dumps({"vary": [["ddpg.actor_lr", ["1e-4", "-1"]]]}))
+    assert sweep_mod.main(["--config", str(config), "--out", str(tmp_path / "c")]) == 2
+    assert "--vary ddpg.actor_lr=-1: must be > 0" in capsys.readouterr().err
+
+
 def test_a_varied_sweep_writes_a_folder_per_setting_and_a_table_per_setting(tmp_path, capsys):
     """One program (OUT/joint) trains every combination of two learning rates and two gestations;
     each has its run folder with its own settings (which reads back as a run), Table I labels
