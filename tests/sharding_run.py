@@ -136,14 +136,15 @@ def main(out: Path) -> None:
                                  sharding.devices_for(8, None), sharding.devices_for(3, 2), sharding.devices_for(4, 4)]
     report["devices_for_stderr"] = err.getvalue()
 
-    config = config_from_dict(json.loads((run_dir / "config.json").read_text())["config"])
+    saved = json.loads((run_dir / "config.json").read_text())
+    config, budget = config_from_dict(saved["config"]), saved["run"]["step_budget"]   # as the CLI's run has them
     ckpt = Checkpoints(run_dir / "checkpoints")
     report["checkpoint_steps"] = ckpt.all_steps()
 
     # (2) The trainer's own output on 4 devices: chunk 2 again from the chunk-1 checkpoint,
     # then chunk 3 from the chunk-2 one (the reference for restoring on fewer devices).
     t = time.perf_counter()
-    t4 = make_train(config, SEEDS, CHUNK, devices=4)
+    t4 = make_train(config, SEEDS, CHUNK, devices=4, run_steps=budget)
     s4, _ = ckpt.restore(t4.abstract_state(), step=1)
     s4, _ = t4.train_chunk(s4)
     report["trained_4_placement"] = placement(s4)
@@ -157,7 +158,7 @@ def main(out: Path) -> None:
 
     # (1) The same seeds on 1 device: init and 2 chunks, against the 4-device run's checkpoint.
     t = time.perf_counter()
-    t1 = make_train(config, SEEDS, CHUNK, devices=1)
+    t1 = make_train(config, SEEDS, CHUNK, devices=1, run_steps=budget)
     s1 = t1.init(jax.random.PRNGKey(0))          # the CLI's --seed 0
     report["init_1_vs_4"] = compare(s1, t4.init(jax.random.PRNGKey(0)))
     for _ in range(2):
@@ -180,7 +181,7 @@ def main(out: Path) -> None:
     # laid out for those devices, and chunk 3 from it as on 4 devices.
     for n, trainer in ((1, t1), (2, None)):
         t = time.perf_counter()
-        trainer = trainer or make_train(config, SEEDS, CHUNK, devices=n)
+        trainer = trainer or make_train(config, SEEDS, CHUNK, devices=n, run_steps=budget)
         state, meta = ckpt.restore(trainer.abstract_state(), step=2)
         report[f"restored_{n}_placement"] = placement(state)
         report[f"restored_{n}_vs_saved"] = compare(state, saved2_host)
