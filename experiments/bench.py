@@ -447,9 +447,10 @@ def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: 
 
 
 def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, values: Sequence[str],
-               overrides: Sequence[str] = (), tree: str | None = None) -> list[dict]:
+               overrides: Sequence[str] = (), tree: str | None = None, alone: int | None = None) -> list[dict]:
     """The values of setting `key` as one program (`JointTrainer`, the values as data) against one
-    run per value (`make_train`, each its own program), one after another, `seeds` seeds each."""
+    run per value (`make_train`, each its own program), one after another, `seeds` seeds each;
+    `alone` times only the first that many values' runs (the total then scales them to all values)."""
     from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
     from ldsc_jax.train import JointTrainer, make_train
 
@@ -467,15 +468,19 @@ def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, val
     report(dict(program=f"one program ({len(values)} values)", values=list(values), elements=joint.n_seeds,
                 data_keys=list(joint.data_keys), **_chunk_timing(joint)))
     del joint
-    for v, c in zip(values, configs):
+    timed = len(values) if alone is None else alone
+    for v, c in list(zip(values, configs))[:timed]:
         report(dict(program=f"{key}={v} alone", values=[v], elements=seeds, **_chunk_timing(make_train(c, seeds, steps))))
-    alone = rows[1:]
-    total = dict(program="runs one after another", values=list(values), elements=len(values) * seeds,
-                 compile_s=sum(r["compile_s"] for r in alone), ms_per_step=sum(r["ms_per_step"] for r in alone))
+    alone_rows = rows[1:]
+    scale = len(values) / len(alone_rows)
+    total = dict(program="runs one after another" + ("" if scale == 1 else f" (est. from {len(alone_rows)})"),
+                 values=list(values), elements=len(values) * seeds,
+                 compile_s=scale * sum(r["compile_s"] for r in alone_rows),
+                 ms_per_step=scale * sum(r["ms_per_step"] for r in alone_rows))
     report(total)
     print(f"one program / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x; one program / one value's run: step time "
-          f"{rows[0]['ms_per_step'] / alone[0]['ms_per_step']:.2f}x", flush=True)
+          f"{rows[0]['ms_per_step'] / alone_rows[0]['ms_per_step']:.2f}x", flush=True)
     return rows
 
 
@@ -538,6 +543,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="the setting and its values, as the sweep's --vary takes them; a data setting "
                              "(default ddpg.actor_lr=1e-4,2e-4,3e-4,1e-3)")
     p_vary.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="agent config override")
+    p_vary.add_argument("--alone", type=int, default=None, metavar="N",
+                        help="time only the first N values' runs on their own, the others estimated from them "
+                             "(default all)")
     p_vary.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
     if args.what == "vary":
@@ -633,8 +641,8 @@ def _main_vary(args) -> int:
     from ldsc_jax.runs import BadInput, validate_config
     from ldsc_jax.runs import vary as vary_lib
     try:
-        if args.seeds < 1 or args.steps < 1:
-            raise ValueError("--seeds and --steps take positive integers")
+        if args.seeds < 1 or args.steps < 1 or (args.alone is not None and args.alone < 1):
+            raise ValueError("--seeds, --steps and --alone take positive integers")
         if not get_method(args.method).ldsc_agent:
             raise ValueError(f"--method: {args.method} has its own agent and program; the benchmark takes ldsc, dsc, ddpg")
         base = ExperimentConfig(method=args.method, map=args.map, tree=args.tree)
@@ -648,7 +656,8 @@ def _main_vary(args) -> int:
         return 2
     announce_backend()
     print(f"host {_host()}")
-    rows = bench_vary(args.map, args.method, args.seeds, args.steps, key, values, args.set, args.tree)
+    rows = bench_vary(args.map, args.method, args.seeds, args.steps, key, values, args.set, args.tree,
+                      None if args.alone is None else min(args.alone, len(values)))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

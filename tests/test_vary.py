@@ -258,7 +258,13 @@ def test_vary_bench_times_one_program_against_one_run_per_value(tmp_path, capsys
     assert (first["values"], second["values"]) == (["0.0001"], ["0.001"])
     assert total["compile_s"] == first["compile_s"] + second["compile_s"] and total["elements"] == 2
     assert "one program / one after another: step time" in capsys.readouterr().out
+    assert bench.main([*args, "--alone", "1", "--json", str(tmp_path / "one.json")]) == 0
+    _, only, estimate = json.loads((tmp_path / "one.json").read_text())
+    assert only["values"] == ["0.0001"] and estimate["program"] == "runs one after another (est. from 1)"
+    assert estimate["compile_s"] == 2 * only["compile_s"] and estimate["ms_per_step"] == 2 * only["ms_per_step"]
+    capsys.readouterr()
     assert bench.main(["vary", "--vary", "ddpg.hidden=[8],[16]"]) == 2
+    assert bench.main(["vary", "--alone", "0"]) == 2
     assert bench.main(["vary", "--vary", "gestation=2"]) == 2
     assert bench.main(["vary", "--method", "option_critic"]) == 2
-    assert capsys.readouterr().err.count("error:") == 3
+    assert capsys.readouterr().err.count("error:") == 4
