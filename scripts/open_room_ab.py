@@ -5,7 +5,9 @@ many seeds vmapped in one process: what docs/RESULTS.md's open-room tables come 
     python scripts/open_room_ab.py option_critic SEEDS CHUNKS "{'lr1e-3': {'lr': 1e-3}}"
 
 ldsc/ddpg: `tests/test_agent.py`'s small_config (keys `ddpg.*` go to the DDPG config) trained
-CHUNKS x 500 steps; prints the last-20-episode training success and 10 greedy episodes per seed.
+CHUNKS x 500 steps, the variants as elements of one joint program where they differ only in
+settings declared data (else one program each, as the sweep's --vary does); prints each
+variant's last-20-episode training success and 10 greedy episodes per seed.
 option_critic: `tests/test_option_critic.py`'s agent and chunks (80 steps) with the given
 OptionCriticConfig fields; prints which seeds pass that test's criterion.
 """
@@ -19,26 +21,48 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ldsc_jax.agents.config import data_differences
 from ldsc_jax.agents.methods import get_method
+from ldsc_jax.train import JointTrainer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 
+def variant_config(method, chunks, kw):
+    """tests/test_agent.py's small_config with a variant's settings (keys `ddpg.*` go to DDPG)."""
+    from test_agent import small_config
+    ddpg_kw = {k[5:]: v for k, v in kw.items() if k.startswith("ddpg.")}
+    top = {k: v for k, v in kw.items() if not k.startswith("ddpg.")}
+    top.setdefault("schedule_steps", 500 * chunks)
+    cfg = small_config(method=method, **({} if get_method(method).uses_tree else {"tree": None}), **top)
+    return dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, ddpg=dataclasses.replace(cfg.agent.ddpg, **ddpg_kw)))
+
+
 def ldsc_or_ddpg(method, seeds, chunks, variants):
-    from test_agent import small_config, train_logs
-    for name, kw in variants.items():
+    """Every variant on `seeds` seeds: as elements of one joint program where the variants differ
+    only in settings declared data (as `experiments.sweep --vary` trains them), else one program each."""
+    configs = {name: variant_config(method, chunks, kw) for name, kw in variants.items()}
+    data, program = data_differences([c.agent for c in configs.values()])
+    groups = [list(configs)] if not program else [[name] for name in configs]
+    how = (f"{len(groups)} programs (they differ in {', '.join(program)}, declared program)" if program
+           else "one program" + (f" (data: {', '.join(data)})" if data else ""))
+    print(f"{len(configs)} variants as {how}", flush=True)
+    for names in groups:
         t0 = time.time()
-        ddpg_kw = {k[5:]: v for k, v in kw.items() if k.startswith("ddpg.")}
-        top = {k: v for k, v in kw.items() if not k.startswith("ddpg.")}
-        top.setdefault("schedule_steps", 500 * chunks)
-        cfg = small_config(method=method, **({} if get_method(method).uses_tree else {"tree": None}), **top)
-        agent = cfg.agent
-        cfg = dataclasses.replace(cfg, agent=dataclasses.replace(agent, ddpg=dataclasses.replace(agent.ddpg, **ddpg_kw)))
-        trainer, state, ep = train_logs(cfg, seeds=seeds, chunks=chunks)
-        late = np.array([ep["success"][ep["seed"] == s][-20:].mean() for s in range(seeds)])
+        trainer = JointTrainer([configs[n] for n in names], seeds, chunk_steps=500)
+        state = trainer.init(jax.random.PRNGKey(0))
+        logs = []
+        for _ in range(chunks):
+            state, log = trainer.train_chunk(state)
+            logs.append(log)
+        element = np.concatenate([l.seed for l in logs])
+        success = np.concatenate([l.success for l in logs])
         greedy = trainer.evaluate_many(state, jax.random.PRNGKey(5), 10)["success"][:, 0].mean(-1)
-        print(f"{name:12s} late {late.mean():.2f} {late.round(1).tolist()} greedy {greedy.mean():.2f} "
-              f"{greedy.round(1).tolist()} {time.time() - t0:.0f}s", flush=True)
+        for cell, name in enumerate(names):
+            members = trainer.cell_elements[cell]
+            late = np.array([success[element == e][-20:].mean() for e in members])
+            print(f"{name:12s} late {late.mean():.2f} {late.round(1).tolist()} greedy {greedy[members].mean():.2f} "
+                  f"{greedy[members].round(1).tolist()} {time.time() - t0:.0f}s", flush=True)
 
 
 def option_critic(seeds, chunks, variants):
