@@ -100,15 +100,20 @@ def read_run_config(meta: dict[str, Any], where: str) -> ExperimentConfig:
     return config
 
 
-class _SynchronousSaves(logging.Filter):
-    """`Checkpoints.save` waits for every save on purpose; orbax then counts that wait against
-    the next save and warns "Waiting for previous save to complete took ... seconds" (absl)."""
+class _ExpectedSaveNotes(logging.Filter):
+    """What orbax warns of (absl) that these saves expect: `Checkpoints.save` waits for every save
+    on purpose, which orbax counts against the next save ("Waiting for previous save to complete
+    took ... seconds"); a save cut off by a kill leaves its temporary folder, which the next save
+    of that step removes ("Attempted to create temporary directory ... which already exists"),
+    after the resume has said from which checkpoint it goes on."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("Waiting for previous save to complete")
+        message = record.getMessage()
+        return not (message.startswith("Waiting for previous save to complete")
+                    or (message.startswith("Attempted to create temporary directory") and "not finalized" in message))
 
 
-logging.getLogger("absl").addFilter(_SynchronousSaves())
+logging.getLogger("absl").addFilter(_ExpectedSaveNotes())
 
 
 class _FailedSave(logging.Filter):

@@ -85,6 +85,54 @@ def test_a_lock_being_taken_is_never_removed_as_stale(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == []
 
 
+TAKE_OVER = """
+import os, sys, time
+from ldsc_jax.runs import BadInput
+from ldsc_jax.runs.lock import RunLock
+seen = RunLock._stale
+RunLock._stale = staticmethod(lambda holder: (seen(holder), time.sleep(0.5))[0])   # both find it stale, then go on
+print("ready", flush=True)
+while not os.path.exists(sys.argv[2]):
+    time.sleep(0.01)
+try:
+    lock = RunLock(sys.argv[1]); lock.acquire(); print("held", flush=True); time.sleep(3); lock.release()
+except BadInput:
+    print("refused", flush=True)
+"""
+
+
+def test_two_processes_taking_over_one_stale_lock_leave_one_holder(tmp_path):
+    out, go = tmp_path / "run", tmp_path / "go"
+    out.mkdir()
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    (out / LOCK_NAME).write_text(json.dumps({"pid": gone.pid, "host": os.uname().nodename}))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    takers = [subprocess.Popen([sys.executable, "-c", TAKE_OVER, str(out), str(go)], stdout=subprocess.PIPE,
+                               text=True, env=env) for _ in range(2)]
+    assert [p.stdout.readline() for p in takers] == ["ready\n"] * 2
+    go.touch()
+    said = sorted(p.communicate(timeout=120)[0].strip() for p in takers)
+    assert said == ["held", "refused"]
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
+def test_the_lock_works_where_the_file_system_has_no_hard_links(tmp_path, monkeypatch):
+    import errno
+    from ldsc_jax.runs.lock import RunLock
+
+    def no_link(*args):
+        raise OSError(errno.EPERM, "Operation not permitted")
+    monkeypatch.setattr(os, "link", no_link)
+    first = RunLock(tmp_path)
+    first.acquire()
+    assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
+    with pytest.raises(runs.BadInput, match="another run is writing here"):
+        RunLock(tmp_path).acquire()
+    first.release()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
 def test_a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one(straight, tmp_path, capsys):
     summary, reference = straight
     out = tmp_path / "run"
@@ -223,12 +271,12 @@ def test_an_unwritable_out_is_one_line_exit_2(tmp_path, capsys, where):
     out = tmp_path / where
     assert train_mod.main(ARGS + ["--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert err.count("\n") == 1 and err.startswith(f"error: {out}") and err.endswith("; choose another --out\n"), err
     assert (tmp_path / "file").read_text() == "not a folder"
     assert sweep_mod.main(["--maps", str(DATA / "tiny_room.toml"), "--methods", "ddpg", "--out", str(out),
                            "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert err.count("\n") == 1 and err.startswith(f"error: {out}") and err.endswith("; choose another --out\n"), err
 
 
 def test_an_unknown_logger_is_one_line_exit_2(tmp_path, capsys):
@@ -449,6 +497,19 @@ def test_checkpoint_saves_log_no_orbax_wait_warning(tmp_path, monkeypatch, caplo
     assert store.all_steps() == [0, 1, 2]
     passed = [r for r in caplog.records if "previous save" in r.getMessage()]
     assert passed == []
+
+
+def test_a_save_over_a_cut_one_logs_nothing(tmp_path, caplog):
+    # A save cut off by a kill leaves its temporary folder; the next save of that step removes it
+    # (orbax warns that it does), which a resume has already said in its own line.
+    import jax.numpy as jnp
+    store = Checkpoints(tmp_path / "ck")
+    store.save(0, {"x": jnp.arange(3.0)}, {"chunk": 0})
+    (tmp_path / "ck" / "1.orbax-checkpoint-tmp").mkdir()
+    with caplog.at_level("WARNING"):
+        store.save(1, {"x": jnp.arange(3.0) + 1}, {"chunk": 1})
+    assert store.all_steps() == [0, 1] and not (tmp_path / "ck" / "1.orbax-checkpoint-tmp").exists()
+    assert [r.getMessage() for r in caplog.records] == []
 
 
 def test_backend_line_and_the_gpu_warning(monkeypatch):

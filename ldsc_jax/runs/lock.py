@@ -2,11 +2,18 @@
 is written; a lock whose process is gone (same host) is stale and taken over.
 
 The lock file appears whole: it is written under a temporary name and linked into place, an
-operation that fails if the lock exists, so no other process ever sees an empty or partial lock.
+operation that fails if the lock exists, so no other process ever sees an empty or partial lock
+(where the file system has no hard links it is created exclusively and then written; a lock that
+names no process is never taken as stale). A stale lock is removed only while holding the
+folder's own advisory lock (flock, released when its process ends), after reading it again: two
+processes taking over one stale lock at once cannot remove each other's new one.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import json
 import os
 import socket
@@ -16,6 +23,8 @@ from ldsc_jax.checkpoint import short_reason
 from ldsc_jax.runs.spec import BadInput
 
 LOCK_NAME = ".lock"
+# what os.link raises on a file system without hard links (FAT, some network and FUSE mounts)
+_NO_HARD_LINKS = (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.ENOSYS, errno.EMLINK)
 
 
 class RunLock:
@@ -50,7 +59,9 @@ class RunLock:
                     raise BadInput(f"{self.path.parent}: another run is writing here (pid {holder['pid']} on "
                                    f"{holder['host']}); wait for it to finish, choose another --out, or delete "
                                    f"{self.path} if that process is not a run")
-                self.path.unlink(missing_ok=True)      # stale: the writer is gone
+                with self._takeover():                 # stale: the writer is gone
+                    if self.holder() == holder:
+                        self.path.unlink(missing_ok=True)
         except OSError as err:       # a read-only file system, a file where a folder should be, no permission
             raise BadInput(f"{self.path.parent}: cannot write here ({short_reason(err)}); choose another --out") \
                 from None
@@ -65,9 +76,33 @@ class RunLock:
             os.link(tmp, self.path)
         except FileExistsError:
             return False
+        except OSError as err:
+            if err.errno not in _NO_HARD_LINKS:
+                raise
+            return self._create_exclusive(mine)
         finally:
             tmp.unlink(missing_ok=True)
         return True
+
+    def _create_exclusive(self, mine: str) -> bool:
+        """`_create` where the file system has no hard links: created exclusively, then written."""
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "w") as f:
+            f.write(mine)
+        return True
+
+    @contextlib.contextmanager
+    def _takeover(self):
+        """The folder's advisory lock, held while a stale lock is read again and removed."""
+        fd = os.open(self.path.parent, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)
 
     def release(self) -> None:
         if self.held:

@@ -95,6 +95,8 @@ def is_fresh(out: Path) -> bool:
     and a lock (what a run killed while compiling, before its first write, leaves)."""
     if not out.exists():
         return True
+    if not out.is_dir():
+        raise BadInput(f"{out}: a file, not a folder; choose another --out")
     for entry in out.iterdir():
         if entry.name == LOCK_NAME or (entry.name == "checkpoints" and entry.is_dir() and not any(entry.iterdir())):
             continue
