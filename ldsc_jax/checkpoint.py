@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import shutil
 import sys
 import tempfile
 import warnings
@@ -168,9 +169,12 @@ class Checkpoints:
             self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_flat(state)),
                                                             meta=ocp.args.JsonSave(meta)))
             self.manager.wait_until_finished()
-        except BaseException:        # the abandoned writes end later too, some never awaited (a warning at exit)
+        except BaseException as err:  # the abandoned writes end later too, some never awaited (a warning at exit)
             warnings.filterwarnings("ignore", message="coroutine .* was never awaited", category=RuntimeWarning)
             logging.getLogger("asyncio").addFilter(_AbandonedTasks())
+            if isinstance(err, Exception):      # a failed write (a full disk): free what the save took
+                for unfinished in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
+                    shutil.rmtree(unfinished, ignore_errors=True)
             raise
         else:
             sys.unraisablehook = hook

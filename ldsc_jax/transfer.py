@@ -49,10 +49,28 @@ def graft_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, 
         return new_leaf.at[:, :, :O].set(jnp.where(take, old_leaf, new_leaf[:, :, :O]))
 
     old_table, new_table = old_state.options, new_state.options
+    G_old, G_new = old_table.trigger_option.shape[3], new_table.trigger_option.shape[3]
+
+    def graft_hits(new_leaf, old_leaf):
+        """`graft` of a leaf with a gestation axis [seeds, S, O, G, ...]: the old run's first hits,
+        cut to the new run's gestation or followed by empty ones."""
+        if G_old > G_new:
+            old_leaf = old_leaf[:, :, :, :G_new]
+        elif G_old < G_new:
+            old_leaf = jnp.pad(old_leaf, [(0, 0)] * 3 + [(0, G_new - G_old)] + [(0, 0)] * (old_leaf.ndim - 4))
+        return graft(new_leaf, old_leaf)
+
     learners = jax.tree.map(graft, new_state.learners, old_state.learners)
-    per_slot = {f: jax.tree.map(graft, getattr(new_table, f), getattr(old_table, f)) for f in _SLOT_FIELDS}
+    per_slot = {f: jax.tree.map(graft_hits if f in _HIT_FIELDS else graft, getattr(new_table, f), getattr(old_table, f))
+                for f in _SLOT_FIELDS}
     by_subgoal = lambda n, o: jnp.where(rows.reshape((1, -1) + (1,) * (n.ndim - 2)), o[pick], n)
     frontier = by_subgoal(new_table.frontier, old_table.frontier)
+    gestation = new_trainer.config.agent.gestation
+    if old_trainer.config.agent.gestation > gestation:
+        # an option still gestating keeps its hits up to one short of the new gestation, so that
+        # its next hit completes it (hits stop counting at the gestation)
+        gestating = per_slot["created"] & ~per_slot["trained"] & ~per_slot["needs_fit"]
+        per_slot["hits"] = jnp.minimum(per_slot["hits"], jnp.where(gestating, gestation - 1, gestation))
     table = new_table.replace(**per_slot, frontier=jnp.where(frontier >= new.O, -1, frontier),
                               starts_xy=by_subgoal(new_table.starts_xy, old_table.starts_xy),
                               starts_n=by_subgoal(new_table.starts_n, old_table.starts_n))
@@ -78,6 +96,7 @@ def graft_options(new_trainer, new_state, old_trainer, old_state) -> tuple[Any, 
 _SLOT_FIELDS = ("created", "trained", "hits", "init_execs", "needs_fit", "examples_xy", "examples_pos",
                 "examples_valid", "examples_next", "classifier", "executions", "successes", "created_at",
                 "trigger_obs", "trigger_option")
+_HIT_FIELDS = ("trigger_obs", "trigger_option")       # [S, O, gestation, ...]
 
 
 def check_transfer(new_trainer, old_trainer) -> None:

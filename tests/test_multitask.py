@@ -142,6 +142,25 @@ def test_transfer_copies_options_and_values(two_task_run):
     assert int(moved.replay.size.max()) == 0 and int(moved.episodes.max()) == 0   # fresh experience
 
 
+@pytest.mark.parametrize("gestation", [2, 7])
+def test_transfer_to_another_gestation_keeps_the_first_hits(two_task_run, gestation):
+    trainer, state, _, _, run_dir = two_task_run
+    G = trainer.config.agent.gestation
+    new = make_train(two_task_config(gestation=gestation), n_seeds=2, chunk_steps=CHUNK)
+    fresh = new.init(jax.random.PRNGKey(9))
+    moved, _ = runs.init_from(new, fresh, run_dir)
+    assert jax.tree.map(np.shape, moved) == jax.tree.map(np.shape, fresh)
+    k, rows = min(G, gestation), np.asarray(trainer.agent.problem.tree_subgoals)
+    for f in ("trigger_obs", "trigger_option"):
+        old, got = np.asarray(getattr(state.options, f)), np.asarray(getattr(moved.options, f))
+        np.testing.assert_array_equal(got[:, rows, :, :k], old[:, rows, :, :k])
+        assert not got[:, :, :, k:].any()                       # hits the old run never had
+    t = jax.tree.map(np.asarray, moved.options)
+    gestating = t.created & ~t.trained & ~t.needs_fit
+    assert (t.hits <= gestation).all() and (t.hits[gestating] < gestation).all()
+    np.testing.assert_array_equal(t.hits[~gestating], np.minimum(np.asarray(state.options.hits), gestation)[~gestating])
+
+
 def test_init_from_cli_trains_from_transferred_options(two_task_run, tmp_path):
     _, state, _, _, run_dir = two_task_run
     out = tmp_path / "transfer"

@@ -383,6 +383,7 @@ def test_a_full_disk_during_a_save_prints_only_our_line(tmp_path):
     assert backend.startswith("jax ") and error.startswith(f"error: {out / 'checkpoints'}: cannot write checkpoint 2 (")
     assert error.endswith("checkpoint 1 is intact")
     assert Checkpoints(out / "checkpoints").all_steps() == [1]
+    assert not list((out / "checkpoints").glob("2.orbax-checkpoint-tmp*"))     # the failed save's space is freed
 
 
 def test_a_signal_during_a_save_names_the_checkpoint_that_save_completed(tmp_path, monkeypatch):
