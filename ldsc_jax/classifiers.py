@@ -17,6 +17,7 @@ drops below ``tol`` the remaining steps are no-ops, so results match sklearn's
 libsvm up to its own stopping tolerance.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
@@ -53,9 +54,13 @@ class ClassifierConfig:
     RANGES = {"nu": "(0, 1]", "C": "> 0", "one_class_iters": "int >= 1", "two_class_iters": "int >= 1", "tol": "> 0",
               "fallback_gamma": "> 0"}
     # How a sweep varies each setting (see DDPGConfig.VARIES): the fits are jitted with the config
-    # as a static argument, so every setting is part of the program.
-    VARIES = {"nu": "program", "C": "program", "one_class_iters": "program", "two_class_iters": "program",
-              "tol": "program", "fallback_gamma": "program"}
+    # static but for its data settings, which they take as traced arrays (`split_config`); the
+    # iteration counts are their loops' lengths.
+    VARIES = {"nu": "data", "C": "data", "one_class_iters": "program", "two_class_iters": "program",
+              "tol": "data", "fallback_gamma": "data"}
+
+
+DATA_FIELDS = tuple(k for k, kind in ClassifierConfig.VARIES.items() if kind == "data")
 
 
 @struct.dataclass
@@ -156,14 +161,28 @@ def _smo(K, y, upper, p, alpha, iters, tol):
     return alpha, rho
 
 
+def split_config(config: ClassifierConfig) -> tuple[ClassifierConfig, dict]:
+    """(static, data): `config` with the settings it holds as arrays (a joint program's data, see
+    VARIES) at their defaults, and those arrays by name; the fits take both (`data` traced)."""
+    data = {f: getattr(config, f) for f in DATA_FIELDS if isinstance(getattr(config, f), jax.Array)}
+    return dataclasses.replace(config, **{f: getattr(ClassifierConfig, f) for f in data}) if data else config, data
+
+
+def _with_data(config: ClassifierConfig, data: dict | None) -> ClassifierConfig:
+    return dataclasses.replace(config, **data) if data else config
+
+
 @partial(jax.jit, static_argnames=("config",))
-def fit_one_class(X: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig()) -> RBFClassifier:
+def fit_one_class(X: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig(),
+                  data: dict | None = None) -> RBFClassifier:
     """One-class RBF SVM (Schölkopf) on the masked rows of ``X [M, 2]``.
 
     Solves min 1/2 a^T K a, 0 <= a_i <= 1/(nu n), sum a = 1 (n = mask.sum()),
     internally in libsvm's scaling (a_i <= 1, sum a = nu n) so that ``tol``
     means what it means in sklearn. ``coef`` is returned in the sum-to-one scaling.
+    ``data``: settings of ``config`` as traced arrays (`split_config`).
     """
+    config = _with_data(config, data)
     mask = mask.astype(bool)
     X = jnp.where(mask[:, None], X, 0.0).astype(jnp.float32)
     n = mask.sum().astype(jnp.float32)
@@ -182,13 +201,14 @@ def fit_one_class(X: jax.Array, mask: jax.Array, config: ClassifierConfig = Clas
 
 @partial(jax.jit, static_argnames=("config",))
 def fit_two_class(
-    X: jax.Array, y: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig()
+    X: jax.Array, y: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig(), data: dict | None = None
 ) -> RBFClassifier:
     """Class-balanced two-class RBF C-SVM with bias, like
     ``SVC(kernel="rbf", gamma="scale", class_weight="balanced", C=config.C)``.
 
     ``y [M]`` is bool or in {+1, -1}; positive scores mean the positive class.
     """
+    config = _with_data(config, data)
     mask = mask.astype(bool)
     X = jnp.where(mask[:, None], X, 0.0).astype(jnp.float32)
     pos = jnp.asarray(y) > 0
@@ -208,7 +228,8 @@ def fit_two_class(
 
 @partial(jax.jit, static_argnames=("config",))
 def fit_initiation(
-    X: jax.Array, is_positive: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig()
+    X: jax.Array, is_positive: jax.Array, mask: jax.Array, config: ClassifierConfig = ClassifierConfig(),
+    data: dict | None = None,
 ) -> RBFClassifier:
     """Deep Skill Chaining's initiation classifier; ``is_positive [M]`` is bool or in {+1, -1}.
 
@@ -222,10 +243,10 @@ def fit_initiation(
     pos = mask & is_positive
     has_neg = jnp.any(mask & ~is_positive)
 
-    two_class = fit_two_class(X, is_positive, mask, config)
+    two_class = fit_two_class(X, is_positive, mask, config, data)
     kept = mask & predict(two_class, jnp.where(mask[:, None], X, 0.0))
     refined = jnp.where(has_neg & jnp.any(kept), kept, pos)
-    return fit_one_class(X, refined, config)
+    return fit_one_class(X, refined, config, data)
 
 
 def predict_many(clf: RBFClassifier, x: jax.Array, block: int = 2048) -> jax.Array:

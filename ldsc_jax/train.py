@@ -263,8 +263,9 @@ class JointTrainer(Trainer):
             shapes = [t.plan_arrays().task_plans.shape for t in trees if t is not None] or [(1, 1, 1)]
             padding = JointPadding(envs_mjx.Padding.covering(specs), tasks=max(s[0] for s in shapes),
                                   plans=max(s[1] for s in shapes))
-        if "gestation" in self.data_keys and padding.gestation is None:
-            padding = dataclasses.replace(padding, gestation=max(c.agent.gestation for c in configs))
+        for field, (keys, count) in PADDED_COUNTS.items():
+            if set(keys) & set(self.data_keys) and getattr(padding, field) is None:
+                padding = dataclasses.replace(padding, **{field: max(count(c.agent) for c in configs)})
         envs = [envs_mjx.make(c.map, time_limit=c.time_limit, physics=c.physics, padding=padding.env) for c in configs]
         agents = [build_agent(c, env, tree, padding, b) for c, env, tree, b in zip(configs, envs, trees, budgets)]
         for agent in agents:
@@ -279,6 +280,14 @@ class JointTrainer(Trainer):
                     seeds, chunk_steps, devices,
                     programs_key(type(self), list(zip(configs, plain)), n_seeds, chunk_steps, devices, padding,
                                  tuple(budgets), self.data_keys))
+
+
+# The counts that set shapes (JointPadding's fields), the data settings they follow, and each cell's
+# own count: a joint program pads them to its largest where those settings are data.
+PADDED_COUNTS = {"gestation": (("gestation",), lambda a: a.gestation),
+                 "exec_len": (("option_timeout", "global_option_steps"),
+                              lambda a: max(a.option_timeout, a.global_option_steps)),
+                 "init_updates": (("option_init_updates",), lambda a: a.option_init_updates)}
 
 
 def programs_key(kind: type, cells: list[tuple[ExperimentConfig, Any]], n_seeds: int, chunk_steps: int,
@@ -322,4 +331,4 @@ def padding_from(padding: JointPadding | dict | None) -> JointPadding | None:
     if padding is None or isinstance(padding, JointPadding):
         return padding
     return JointPadding(env=envs_mjx.Padding(**padding["env"]), tasks=padding["tasks"], plans=padding["plans"],
-                        gestation=padding.get("gestation"))
+                        **{k: padding.get(k) for k in PADDED_COUNTS})

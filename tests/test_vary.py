@@ -72,15 +72,26 @@ def test_every_data_setting_of_the_agent_is_traced_as_data():
 
 def test_a_varied_element_equals_its_setting_run_alone():
     """An element of a joint program whose cells differ in a learning rate, a schedule (schedule_steps
-    stretches every exploration schedule) and counts compared at run time (initiation_period;
-    gestation, whose hits the program records up to its largest) gives bitwise the same state and
-    episodes as that setting's cell in a joint program of it alone with the same settings as data and
-    the same padding: one program whatever the values (the same compiled code)."""
-    a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3", "gestation=2")
-    b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1", "gestation=1")
+    stretches every exploration schedule), the classifiers' numbers and counts compared at run time
+    (initiation_period, global_actor_wait_hits; gestation, whose hits the program records up to its
+    largest, the option timeouts, whose steps it records up to its longest, option_init_updates, whose
+    keys it draws up to its largest) gives bitwise the same state and episodes as that setting's cell
+    in a joint program of it alone with the same settings as data and the same padding: one program
+    whatever the values (the same compiled code)."""
+    a = tiny("ddpg.actor_lr=0.001", "schedule_steps=4000", "initiation_period=3", "gestation=2",
+             "global_option_steps=2", "global_actor_wait_hits=0", "option_init_updates=20")
+    b = tiny("ddpg.actor_lr=0.0003", "schedule_steps=2000", "initiation_period=1", "gestation=1",
+             "option_timeout=20", "global_actor_wait_hits=2", "option_init_updates=8", "classifier.nu=0.2",
+             "classifier.C=2.0", "classifier.tol=0.01", "classifier.fallback_gamma=0.5")
     varied = JointTrainer([a, b], 1, chunk_steps=50)
-    assert varied.data_keys == ("ddpg.actor_lr", "gestation", "initiation_period", "schedule_steps")
-    assert varied.padding.gestation == 2 and varied.agent.trigger_rows == 2
+    assert varied.data_keys == ("classifier.C", "classifier.fallback_gamma", "classifier.nu", "classifier.tol",
+                                "ddpg.actor_lr", "gestation", "global_actor_wait_hits", "global_option_steps",
+                                "initiation_period", "option_init_updates", "option_timeout", "schedule_steps")
+    assert (varied.padding.gestation, varied.padding.exec_len, varied.padding.init_updates) == (2, 100, 20)
+    assert (varied.agent.trigger_rows, varied.agent.exec_len, varied.agent.init_updates) == (2, 100, 20)
+    # An element's first option updates use the first of the program's keys, which are its own.
+    key = jax.random.PRNGKey(5)
+    np.testing.assert_array_equal(jax.random.split(key, 20)[:8], jax.random.split(key, 8))
     alone = JointTrainer([b, b], 1, chunk_steps=50, padding=varied.padding, data_keys=varied.data_keys)
     lowered = lambda t: t.programs.chunk.lower(t.abstract_state(), t.problems).as_text()
     assert lowered(varied) == lowered(alone)

@@ -83,14 +83,18 @@ class LDSCConfig:
               "ddpg": "section", "option_dqn": "section", "subgoal_dqn": "section", "classifier": "section"}
     # How a sweep varies each setting (ldsc_jax.runs.vary; see DDPGConfig.VARIES). schedule_steps is data:
     # the agent reads only the schedules it stretches, which each element's agent computes on the host
-    # (from its schedule_steps, else its run's step budget).
-    VARIES = {"max_options": "program", "option_timeout": "program", "global_option_steps": "program",
+    # (from its schedule_steps, else its run's step budget). Counts that set a shape are data padded to
+    # the joint program's largest (JointPadding): gestation (hits recorded), option_timeout and
+    # global_option_steps (steps recorded per execution), option_init_updates (keys drawn, of which an
+    # element uses its own first ones). option_init_q is a program: null (the best value of the
+    # triggering options) is other code than a number, and a setting has one kind.
+    VARIES = {"max_options": "program", "option_timeout": "data", "global_option_steps": "data",
               "gestation": "data", "positive_window": "program", "initiation_period": "data",
               "example_capacity": "program", "start_memory": "program", "chain_coverage": "data",
               "replay_capacity": "program", "smdp_capacity": "program", "gamma": "data", "schedule_steps": "data",
               "intra_option": "program", "option_init_q": "program", "option_updates": "program",
-              "option_memory": "program", "option_init_updates": "program", "global_noise_every_step": "program",
-              "global_actor_waits": "program", "global_actor_wait_hits": "program", "task_schedule": "program",
+              "option_memory": "program", "option_init_updates": "data", "global_noise_every_step": "program",
+              "global_actor_waits": "program", "global_actor_wait_hits": "data", "task_schedule": "program",
               "curriculum_threshold": "data", "follow_plan": "program", "ddpg": "section", "option_dqn": "section",
               "subgoal_dqn": "section", "classifier": "section"}
 

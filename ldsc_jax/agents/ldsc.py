@@ -192,10 +192,14 @@ class LDSC:
             n_tasks=jnp.int32(n_tasks), follow_plan=jnp.bool_(follow_plan), off_plan_reward=jnp.float32(off_plan),
             option_slots=jnp.int32(slots))
         self.obs_size = env.observation_size
-        self.exec_len = max(config.option_timeout, config.global_option_steps)   # longest option execution
-        self.trigger_rows = config.gestation if padding is None or padding.gestation is None else padding.gestation
-        if self.trigger_rows < config.gestation:
-            raise ValueError(f"gestation {config.gestation} exceeds the padding's {self.trigger_rows}")
+        # Counts that set shapes: the config's own, or the joint program's largest (its padding).
+        own = {"exec_len": max(config.option_timeout, config.global_option_steps),   # longest option execution
+               "gestation": config.gestation, "init_updates": config.option_init_updates}
+        counts = {k: n if padding is None or getattr(padding, k) is None else getattr(padding, k) for k, n in own.items()}
+        for k, n in own.items():
+            if counts[k] < n:
+                raise ValueError(f"{k} {n} exceeds the padding's {counts[k]}")
+        self.exec_len, self.trigger_rows, self.init_updates = counts["exec_len"], counts["gestation"], counts["init_updates"]
         self.memory = config.option_memory or config.replay_capacity
 
     def bind(self, problem: Problem) -> "LDSC":
@@ -563,7 +567,10 @@ class LDSC:
         if not (self.config.global_actor_waits and self.O > 1):
             return jnp.bool_(True)
         hits = self.config.global_actor_wait_hits
-        ready = table.starts_n[g] > 0 if hits == 0 else table.hits[g, 1] >= hits
+        if isinstance(hits, jax.Array):   # a joint program's data: both cases
+            ready = jnp.where(hits == 0, table.starts_n[g] > 0, table.hits[g, 1] >= hits)
+        else:
+            ready = table.starts_n[g] > 0 if hits == 0 else table.hits[g, 1] >= hits
         return (o > 0) | ready | table.trained[g, 1] | (self.problem.option_slots == 1)
 
     def _relabelled_batch(self, data: opt.OptionData, table: opt.OptionTable, buf, g, o, key):
@@ -701,10 +708,12 @@ class LDSC:
         step per transition of its initiation set, at most `option_init_updates` (DSC's
         `initialize_with_global_ddpg` steps its solver once per such transition of the global buffer)."""
         n = self.config.option_init_updates
-        if n == 0:
+        if self.init_updates == 0:
             return learners
         steps = jnp.where(active, jnp.minimum(data.count[g, o], n), 0)
-        keys = jax.random.split(key, n)
+        # As many keys as the joint program's largest count: the first n are an element's own
+        # (split(key, m)[:n] == split(key, n) with partitionable Threefry, tests/test_vary.py).
+        keys = jax.random.split(key, self.init_updates)
 
         def body(i, learner):
             tr, valid = self._relabelled_batch(data, table, buf, g, o, keys[i])

@@ -151,7 +151,8 @@ def record_subgoal_start(table: OptionTable, g, xy: jax.Array, valid: jax.Array)
 
 def fit_all(table: OptionTable, config) -> RBFClassifier:
     """Fit every slot's classifier from its examples (the DSC one-class / two-class rule)."""
-    fit = lambda X, pos, valid: classifiers.fit_initiation(X, pos, valid, config)
+    static, data = classifiers.split_config(config)
+    fit = lambda X, pos, valid: classifiers.fit_initiation(X, pos, valid, static, data)
     return jax.vmap(jax.vmap(fit))(table.examples_xy, table.examples_pos, table.examples_valid)
 
 
