@@ -30,7 +30,7 @@ _TAU = 1e-12  # libsvm's floor on the curvature of the pair subproblem
 
 @dataclass(frozen=True)
 class ClassifierConfig:
-    """Hyper-parameters of the initiation classifiers (static under jit).
+    """Hyper-parameters of the initiation classifiers (static under jit, but for `split_config`'s data).
 
     Iteration counts are sized for buffers of ~256 points. Measured on 256-point
     Gaussian mixtures, rings, XOR and noisy-label data, the SMO reaches ``tol``

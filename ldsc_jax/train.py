@@ -223,7 +223,8 @@ class JointTrainer(Trainer):
     on what else the batch holds, given the same padding. The cells must share one physics
     (`ExperimentConfig.physics`) and one agent config (`ExperimentConfig.agent`) but for settings
     declared data (`LDSCConfig.VARIES`): those that differ between the cells, and any named in
-    `data_keys`, are each element's data (`Problem.settings`).
+    `data_keys`, are each element's data (`Problem.settings`), the counts among them that set
+    shapes padded to their largest (`PADDED_COUNTS`).
 
     `run_steps`: the step budget (see `Trainer`) of every cell, or a list of one per cell. The
     cells' exploration schedules (`LDSCConfig.schedule_length`) must agree unless

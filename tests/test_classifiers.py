@@ -13,6 +13,7 @@ from ldsc_jax.classifiers import (
     fit_one_class,
     fit_two_class,
     predict,
+    split_config,
 )
 
 CAP = 256  # buffer capacity
@@ -245,3 +246,9 @@ def test_config_changes_solution():
     loose = fit_one_class(Xb, mask, ClassifierConfig(nu=0.3))
     outliers = 1.0 - np.asarray(predict(loose, Xb))[:N].mean()
     assert abs(outliers - 0.3) <= 0.05
+    # The settings a joint program holds as data (arrays) fit the same classifier, bitwise.
+    static, data = split_config(ClassifierConfig(nu=jnp.float32(0.3), tol=jnp.float32(1e-3)))
+    assert static == ClassifierConfig() and sorted(data) == ["nu", "tol"]
+    traced = fit_one_class(Xb, mask, static, data)
+    for x, y in zip(jax.tree_util.tree_leaves(traced), jax.tree_util.tree_leaves(loose)):
+        np.testing.assert_array_equal(x, y)

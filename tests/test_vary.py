@@ -89,6 +89,8 @@ def test_a_varied_element_equals_its_setting_run_alone():
                                 "initiation_period", "option_init_updates", "option_timeout", "schedule_steps")
     assert (varied.padding.gestation, varied.padding.exec_len, varied.padding.init_updates) == (2, 100, 20)
     assert (varied.agent.trigger_rows, varied.agent.exec_len, varied.agent.init_updates) == (2, 100, 20)
+    cell = make_train(b, 1, padding=dataclasses.asdict(varied.padding)).agent   # as a cell's run folder rebuilds it
+    assert (cell.trigger_rows, cell.exec_len, cell.init_updates) == (2, 100, 20)
     # An element's first option updates use the first of the program's keys, which are its own.
     key = jax.random.PRNGKey(5)
     np.testing.assert_array_equal(jax.random.split(key, 20)[:8], jax.random.split(key, 8))

@@ -195,11 +195,12 @@ class LDSC:
         # Counts that set shapes: the config's own, or the joint program's largest (its padding).
         own = {"exec_len": max(config.option_timeout, config.global_option_steps),   # longest option execution
                "gestation": config.gestation, "init_updates": config.option_init_updates}
-        counts = {k: n if padding is None or getattr(padding, k) is None else getattr(padding, k) for k, n in own.items()}
+        padded = {k: n if padding is None or getattr(padding, k) is None else getattr(padding, k)
+                  for k, n in own.items()}
         for k, n in own.items():
-            if counts[k] < n:
-                raise ValueError(f"{k} {n} exceeds the padding's {counts[k]}")
-        self.exec_len, self.trigger_rows, self.init_updates = counts["exec_len"], counts["gestation"], counts["init_updates"]
+            if padded[k] < n:
+                raise ValueError(f"{k} {n} exceeds the padding's {padded[k]}")
+        self.exec_len, self.trigger_rows, self.init_updates = padded.values()
         self.memory = config.option_memory or config.replay_capacity
 
     def bind(self, problem: Problem) -> "LDSC":

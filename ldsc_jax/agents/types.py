@@ -82,7 +82,7 @@ class JointPadding:
     plans: int = 1
     gestation: int | None = None   # gestation hits recorded per option: the joint program's largest gestation (None: own)
     exec_len: int | None = None    # steps recorded per option execution: the joint program's longest (None: own)
-    init_updates: int | None = None  # keys drawn for a new option's first steps: its largest option_init_updates (None: own)
+    init_updates: int | None = None  # keys drawn for a new option's first steps: the largest option_init_updates (None: own)
 
 
 @struct.dataclass
