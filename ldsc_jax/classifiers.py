@@ -165,7 +165,7 @@ def split_config(config: ClassifierConfig) -> tuple[ClassifierConfig, dict]:
     """(static, data): `config` with the settings it holds as arrays (a joint program's data, see
     VARIES) at their defaults, and those arrays by name; the fits take both (`data` traced)."""
     data = {f: getattr(config, f) for f in DATA_FIELDS if isinstance(getattr(config, f), jax.Array)}
-    return dataclasses.replace(config, **{f: getattr(ClassifierConfig, f) for f in data}) if data else config, data
+    return dataclasses.replace(config, **{f: getattr(ClassifierConfig, f) for f in data}), data
 
 
 def _with_data(config: ClassifierConfig, data: dict | None) -> ClassifierConfig:
