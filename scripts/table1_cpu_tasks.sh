@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# After Table I on the CPU: the paper's several instructions (Algorithm 1) with the settings of
+# `--preset paper-cpu` (seeds 2026-2033, [64, 64] networks), one sweep after the other, in the
+# background at low priority from the Table I script's code worktree (../table1_code):
+#   e_maze  E-Maze with its two instructions (tree e_maze_tasks), 500 episodes
+#   tunnel  Tunnel's two instructions (tree tunnel_tasks), 700 episodes, from scratch and from the
+#           options of Table I's Tunnel LDSC run, whose tree has the optional key (--init-from)
+# Each resumes where it stopped; logs go to OUT/NAME.log.
+#   bash scripts/table1_cpu_tasks.sh [TABLE_OUT] [OUT]   (defaults ../runs/table1_cpu, ../runs/table1_cpu_tasks)
+#   bash scripts/table1_cpu_tasks.sh export [OUT]        (the small files into docs/results/table1_cpu_tasks/)
+set -euo pipefail
+top=$(git rev-parse --show-toplevel)
+if [ "${1:-}" = export ]; then
+  out=$(realpath -m "${2:-$top/../runs/table1_cpu_tasks}")
+  cd "$top"
+  for name in e_maze tunnel; do
+    [ -f "$out/$name/sweep.json" ] && python -m experiments.table "$out/$name" --export "docs/results/table1_cpu_tasks/$name"
+  done
+  exit 0
+fi
+table=$(realpath -m "${1:-$top/../runs/table1_cpu}")
+out=$(realpath -m "${2:-$top/../runs/table1_cpu_tasks}")
+source_run="$table/tunnel/ldsc"
+if [ ! -f "$source_run/summary.json" ]; then
+  echo "error: $source_run has not finished (no summary.json); run Table I first (bash scripts/table1_cpu.sh)" >&2
+  exit 2
+fi
+code="$top/../table1_code"
+if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
+else git -C "$top" worktree add -q --detach "$code" HEAD; fi
+mkdir -p "$out"
+start() {  # NAME ARGS...: the sweep's command, or its --resume
+  local name=$1; shift
+  if [ -f "$out/$name/sweep.json" ]; then echo "--out $out/$name --resume"; else echo "$* --out $out/$name"; fi
+}
+e_maze=$(start e_maze --preset paper-cpu --maps e_maze --methods ldsc --tree e_maze_tasks)
+tunnel=$(start tunnel --preset paper-cpu --maps tunnel --methods ldsc --tree tunnel_tasks --init-from "$source_run")
+cd "$code"
+nohup nice -n 10 bash -c "python -m experiments.sweep $e_maze --no-progress >> '$out/e_maze.log' 2>&1 && \
+  python -m experiments.sweep $tunnel --no-progress >> '$out/tunnel.log' 2>&1" > /dev/null 2>&1 &
+echo "several-instruction sweeps started (pid $!) from $(git rev-parse --short HEAD) in $code: $out (logs $out/*.log)"
