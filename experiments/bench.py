@@ -401,6 +401,16 @@ def _chunk_timing(trainer, repeats: int = 2, profile_dir: str | None = None, hlo
     return row
 
 
+def _one_after_another(timed: Sequence[dict], count: int, sums: Sequence[str],
+                       counts: Sequence[str] = ()) -> dict:
+    """The `sums` (and the integer `counts`) of `count` runs one after another, from the `timed`
+    rows of the first of them: their totals, scaled by count / len(timed) when only some were
+    timed (an estimate from their mean)."""
+    scale = count / len(timed)
+    total = {k: scale * sum(r[k] for r in timed) for k in sums}
+    return {**total, **{k: round(scale * sum(r[k] for r in timed)) for k in counts}}
+
+
 def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: int,
                overrides: Sequence[str] = (), profile_dir: str | None = None,
                cells_alone: int | None = None, hlo_path: str | None = None) -> list[dict]:
@@ -434,12 +444,10 @@ def bench_joint(maps: Sequence[str], methods: Sequence[str], seeds: int, steps: 
     alone = rows[1:]
     if not alone:
         return rows
-    scale = len(cells) / len(alone)          # 1 unless only some cells were timed (then an estimate)
-    total = dict(program="cells one after another" + (" (estimate)" if scale != 1 else ""), cells=len(cells),
+    estimated = len(alone) != len(cells)
+    total = dict(program="cells one after another" + (" (estimate)" if estimated else ""), cells=len(cells),
                  elements=len(cells) * seeds, cells_timed=len(alone),
-                 compile_s=scale * sum(r["compile_s"] for r in alone), hlo_ops=round(scale * sum(r["hlo_ops"] for r in alone)),
-                 fusions=round(scale * sum(r["fusions"] for r in alone)),
-                 ms_per_step=scale * sum(r["ms_per_step"] for r in alone))
+                 **_one_after_another(alone, len(cells), ("compile_s", "ms_per_step"), ("hlo_ops", "fusions")))
     report(total)
     print(f"joint / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x", flush=True)
@@ -472,11 +480,10 @@ def bench_vary(map_name: str, method: str, seeds: int, steps: int, key: str, val
     for v, c in list(zip(values, configs))[:timed]:
         report(dict(program=f"{key}={v} alone", values=[v], elements=seeds, **_chunk_timing(make_train(c, seeds, steps))))
     alone_rows = rows[1:]
-    scale = len(values) / len(alone_rows)
-    total = dict(program="runs one after another" + ("" if scale == 1 else f" (est. from {len(alone_rows)})"),
+    estimated = len(alone_rows) != len(values)
+    total = dict(program="runs one after another" + (f" (est. from {len(alone_rows)})" if estimated else ""),
                  values=list(values), elements=len(values) * seeds,
-                 compile_s=scale * sum(r["compile_s"] for r in alone_rows),
-                 ms_per_step=scale * sum(r["ms_per_step"] for r in alone_rows))
+                 **_one_after_another(alone_rows, len(values), ("compile_s", "ms_per_step")))
     report(total)
     print(f"one program / one after another: step time {rows[0]['ms_per_step'] / total['ms_per_step']:.2f}x, "
           f"compile {rows[0]['compile_s'] / total['compile_s']:.2f}x; one program / one value's run: step time "

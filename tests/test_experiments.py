@@ -578,6 +578,16 @@ def test_bench_rounds_interleave_the_variants_and_rotate_who_goes_first():
     assert calls == [0, 1, 2, 1, 2, 0, 2, 0, 1]
 
 
+def test_the_one_after_another_total_sums_the_timed_runs_and_scales_an_estimate():
+    from experiments.bench import _one_after_another
+    timed = [dict(compile_s=10.0, ms_per_step=2.0, hlo_ops=101), dict(compile_s=20.0, ms_per_step=4.0, hlo_ops=200)]
+    assert _one_after_another(timed, 2, ("compile_s", "ms_per_step"), ("hlo_ops",)) == dict(
+        compile_s=30.0, ms_per_step=6.0, hlo_ops=301)
+    assert _one_after_another(timed, 3, ("compile_s", "ms_per_step"), ("hlo_ops",)) == dict(
+        compile_s=45.0, ms_per_step=9.0, hlo_ops=452)      # 1.5 x 301 = 451.5, rounded to even
+    assert _one_after_another(timed[:1], 4, ("ms_per_step",)) == dict(ms_per_step=8.0)
+
+
 def test_train_bench_reports_rates_and_rejects_bad_input(tmp_path, capsys):
     from experiments import bench
     args = ["train", "--map", str(DATA / "tiny_room.toml"), "--tree", str(DATA / "tiny_room_tree.json"),
