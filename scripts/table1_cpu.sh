@@ -3,11 +3,25 @@
 # sweep in OUT or resumes it, at low priority, from a git worktree of the checkout's current
 # commit, so that editing the checkout does not change the code a run of many hours imports;
 # the log goes to OUT.log. `export` copies the finished cells' small files into
-# docs/results/table1_cpu/ (then commit them).
+# docs/results/table1_cpu/ (then commit them). `continue` is for a machine without OUT: it first
+# fills OUT with the committed cells of docs/results/table1_cpu/, which the sweep then skips as
+# finished, and trains the others (those cut off with their checkpoints elsewhere start again).
 #   bash scripts/table1_cpu.sh [OUT]            # start or resume (default OUT: ../runs/table1_cpu)
+#   bash scripts/table1_cpu.sh continue [OUT]
 #   bash scripts/table1_cpu.sh export [OUT]
 set -euo pipefail
 top=$(git rev-parse --show-toplevel)
+committed="$top/docs/results/table1_cpu"
+if [ "${1:-}" = continue ]; then
+  shift
+  out=$(realpath -m "${1:-$top/../runs/table1_cpu}")
+  if [ ! -f "$out/sweep.json" ] && [ -f "$committed/sweep.json" ]; then
+    mkdir -p "$(dirname "$out")"
+    cp -a "$committed" "$out"
+    rm -f "$out/results.md" "$out/results.csv" "$out/reward_curves.png"
+    echo "$out filled with the committed cells: $(cd "$out" && ls -d */*/ | tr '\n' ' ')"
+  fi
+fi
 if [ "${1:-}" = export ]; then
   out=$(realpath -m "${2:-$top/../runs/table1_cpu}")
   cd "$top" && exec python -m experiments.table "$out" --export docs/results/table1_cpu
