@@ -12,9 +12,10 @@
 set -euo pipefail
 top=$(git rev-parse --show-toplevel)
 committed="$top/docs/results/table1_cpu"
+default_out="$top/../runs/table1_cpu"
 if [ "${1:-}" = continue ]; then
   shift
-  out=$(realpath -m "${1:-$top/../runs/table1_cpu}")
+  out=$(realpath -m "${1:-$default_out}")
   if [ ! -f "$out/sweep.json" ] && [ -f "$committed/sweep.json" ]; then
     mkdir -p "$(dirname "$out")"
     cp -a "$committed" "$out"
@@ -23,10 +24,10 @@ if [ "${1:-}" = continue ]; then
   fi
 fi
 if [ "${1:-}" = export ]; then
-  out=$(realpath -m "${2:-$top/../runs/table1_cpu}")
-  cd "$top" && exec python -m experiments.table "$out" --export docs/results/table1_cpu
+  out=$(realpath -m "${2:-$default_out}")
+  cd "$top" && exec python -m experiments.table "$out" --export "$committed"
 fi
-out=$(realpath -m "${1:-$top/../runs/table1_cpu}")
+out=$(realpath -m "${1:-$default_out}")
 code="$top/../table1_code"
 if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
 else git -C "$top" worktree add -q --detach "$code" HEAD; fi

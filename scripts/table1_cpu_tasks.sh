@@ -27,13 +27,15 @@ for part in ${parts//,/ }; do
   case $part in e_maze|tunnel) ;; *) echo "error: unknown part '$part' in PARTS; choose e_maze, tunnel or e_maze,tunnel" >&2; exit 2;; esac
 done
 source_run="$table/tunnel/ldsc"
-if [[ $parts == *,tunnel,* ]] && ! ls -d "$source_run"/checkpoints/[0-9]* > /dev/null 2>&1; then
-  echo "error: $source_run has no checkpoints to transfer from; run Table I's Tunnel LDSC first (bash scripts/table1_cpu.sh), or pass PARTS e_maze" >&2
-  exit 2
-fi
-if [[ $parts == *,tunnel,* ]] && [ ! -f "$source_run/summary.json" ]; then
-  echo "error: $source_run has not finished (no summary.json); let Table I finish it (bash scripts/table1_cpu.sh)" >&2
-  exit 2
+if [[ $parts == *,tunnel,* ]]; then
+  if ! ls -d "$source_run"/checkpoints/[0-9]* > /dev/null 2>&1; then
+    echo "error: $source_run has no checkpoints to transfer from; run Table I's Tunnel LDSC first (bash scripts/table1_cpu.sh), or pass PARTS e_maze" >&2
+    exit 2
+  fi
+  if [ ! -f "$source_run/summary.json" ]; then
+    echo "error: $source_run has not finished (no summary.json); let Table I finish it (bash scripts/table1_cpu.sh)" >&2
+    exit 2
+  fi
 fi
 code="$top/../table1_code"
 if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
