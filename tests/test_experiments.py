@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import shutil
+import types
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,19 @@ def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
     assert final.startswith("Settings: 2 seeds per run (seeds 0-1, vmapped); budget 4 training episodes per seed "
                             "(two_task_room 8)")
     assert len(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"]) == 1
+
+
+def test_a_finished_sweeps_table_gives_the_wall_time_its_sweep_time_file_records(tmp_path, monkeypatch):
+    # A clock that moves 10 s per reading: the final table must be written after the
+    # invocation's time is recorded, so that rebuilding it from the files changes nothing.
+    clock = iter(range(0, 10_000, 10))
+    monkeypatch.setattr(sweep_lib, "time", types.SimpleNamespace(monotonic=lambda: float(next(clock))))
+    sweep = fake_sweep(tmp_path / "s", monkeypatch)
+    recorded = sum(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"])
+    written = (tmp_path / "s" / "results.md").read_text()
+    assert f"Sweep wall time: {recorded:,.0f} s (1 invocation of the sweep" in written
+    sweep_lib.write_results(tmp_path / "s", sweep)
+    assert (tmp_path / "s" / "results.md").read_text() == written
 
 
 def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, monkeypatch, capsys):

@@ -324,10 +324,13 @@ SWEEP_TIME = "sweep_time.json"      # the wall-clock seconds of each invocation 
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
     start = time.monotonic()
     try:
-        return _sweep_cells(sweep, out, resume, progress, devices, jobs, start)
+        summaries = _sweep_cells(sweep, out, resume, progress, devices, jobs, start)
     finally:
         if is_primary_process() and (out / "sweep.json").exists():
             _add_wall_time(out, time.monotonic() - start)
+    if is_primary_process():
+        write_results(out, sweep)          # its wall time the one `sweep_time.json` now holds
+    return summaries
 
 
 def _wall_times(out: Path) -> list[float]:
@@ -413,8 +416,6 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
             if is_primary_process():
                 write_results(out, sweep, time.monotonic() - start)
             raise RunDied(died_message(workers, [cell[2] for i, cell in pending if i not in summaries]))
-    if is_primary_process():
-        write_results(out, sweep, time.monotonic() - start)
     return [summaries[i] for i in sorted(summaries)]
 
 
