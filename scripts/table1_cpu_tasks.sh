@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # After Table I on the CPU: the paper's several instructions (Algorithm 1) with the settings of
 # `--preset paper-cpu` (seeds 2026-2033, [64, 64] networks), one sweep after the other, in the
-# background at low priority from the Table I script's code worktree (../table1_code):
+# background at low priority from a git worktree of the current commit (../table1_tasks_code):
 #   e_maze  E-Maze with its two instructions (tree e_maze_tasks), 500 episodes
 #   tunnel  Tunnel's two instructions (tree tunnel_tasks), 700 episodes, from scratch and from the
 #           options of Table I's Tunnel LDSC run, whose tree has the optional key (--init-from)
@@ -37,7 +37,7 @@ if [[ $parts == *,tunnel,* ]]; then
     exit 2
   fi
 fi
-code="$top/../table1_code"
+code="$top/../table1_tasks_code"   # its own: Table I's sweep may still be importing from ../table1_code
 if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
 else git -C "$top" worktree add -q --detach "$code" HEAD; fi
 mkdir -p "$out"
