@@ -329,7 +329,7 @@ def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, An
         if is_primary_process() and (out / "sweep.json").exists():
             _add_wall_time(out, time.monotonic() - start)
     if is_primary_process():
-        write_results(out, sweep)          # its wall time the one `sweep_time.json` now holds
+        write_results(out, sweep)          # after recording the wall time, so that it agrees with sweep_time.json
     return summaries
 
 
