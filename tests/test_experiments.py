@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import shutil
+import time
 import types
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from ldsc_jax import runs
 from ldsc_jax.agents import config as config_io
 from ldsc_jax.agents.config import ExperimentConfig
 from ldsc_jax.runs import sweep as sweep_lib
+from ldsc_jax.runs import sweep_time as sweep_time_lib
 from ldsc_jax.runs import table as table_lib
 from ldsc_jax.train import make_train
 
@@ -71,7 +73,7 @@ def test_sweep_writes_runs_table_and_plots(finished_sweep):
     assert (out / "reward_curves.png").stat().st_size > 5000
 
 
-def fake_sweep(out: Path, monkeypatch, seen: list | None = None):
+def fake_sweep(out: Path, monkeypatch, seen: list | None = None, on_run=None):
     """A two-map sweep (ddpg; the second map's budget larger) into `out` whose runs are written by
     a stand-in for training: what the table does with finished runs, without compiling anything."""
     template = dict(seeds=2, episodes_per_seed=[4, 6], env_steps_per_seed=400, train_wall_s=1.0, compile_s=2.0,
@@ -84,6 +86,8 @@ def fake_sweep(out: Path, monkeypatch, seen: list | None = None):
     def fake_run(config, spec, run_dir, **kw):
         if seen is not None:
             seen.append((out / "results.md").read_text() if (out / "results.md").exists() else None)
+        if on_run is not None:
+            on_run()
         run_dir.mkdir(parents=True)
         (run_dir / "checkpoints").mkdir()
         summary = dict(template, map=Path(config.map).stem, method=config.method, chunks=spec.episodes)
@@ -117,13 +121,46 @@ def test_a_finished_sweeps_table_gives_the_wall_time_its_sweep_time_file_records
     # A clock that moves 10 s per reading: the final table must be written after the
     # invocation's time is recorded, so that rebuilding it from the files changes nothing.
     clock = iter(range(0, 10_000, 10))
-    monkeypatch.setattr(sweep_lib, "time", types.SimpleNamespace(monotonic=lambda: float(next(clock))))
+    monkeypatch.setattr(sweep_time_lib, "time", types.SimpleNamespace(monotonic=lambda: float(next(clock))))
     sweep = fake_sweep(tmp_path / "s", monkeypatch)
     recorded = sum(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"])
     written = (tmp_path / "s" / "results.md").read_text()
     assert f"Sweep wall time: {recorded:,.0f} s (1 invocation of the sweep" in written
     sweep_lib.write_results(tmp_path / "s", sweep)
     assert (tmp_path / "s" / "results.md").read_text() == written
+
+
+def test_a_running_sweep_keeps_its_invocations_time_on_disk(tmp_path, monkeypatch):
+    # An invocation killed without warning must still count: while the first run trains, before
+    # any run has finished, sweep_time.json already holds this invocation's seconds; a later
+    # invocation adds its own entry and keeps the earlier ones.
+    out = tmp_path / "s"
+    monkeypatch.setattr(sweep_time_lib, "RECORD_EVERY_S", 0.01)
+    during = []
+
+    def wait_for_a_record():
+        for _ in range(500):
+            times = sweep_time_lib.wall_times(out)
+            if times and times[-1] > 0:
+                break
+            time.sleep(0.01)
+        during.append(times)
+
+    sweep = fake_sweep(out, monkeypatch, on_run=wait_for_a_record)
+    assert len(during[0]) == 1 and during[0][0] > 0
+    first = sweep_time_lib.wall_times(out)
+    assert len(first) == 1 and first[0] >= during[1][0] >= during[0][0]
+    sweep_lib.sweep_run(sweep, out, resume=True, progress=False, jobs=1)       # every run done already
+    again = sweep_time_lib.wall_times(out)
+    assert again[0] == first[0] and len(again) == 2
+    assert f"Sweep wall time: {sum(again):,.0f} s (2 invocations of the sweep" in (out / "results.md").read_text()
+
+
+def test_the_invocation_clock_records_nothing_where_no_sweep_has_started(tmp_path):
+    clock = sweep_time_lib.InvocationClock(tmp_path, every_s=0.001)
+    time.sleep(0.05)
+    clock.stop()
+    assert not (tmp_path / "sweep_time.json").exists()
 
 
 def test_table_exports_a_sweeps_small_files_and_rewrites_their_table(tmp_path, monkeypatch, capsys):

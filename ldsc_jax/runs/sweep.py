@@ -36,6 +36,7 @@ from ldsc_jax.runs import vary as vary_lib
 from ldsc_jax.runs.joint import Cell, run_joint
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
 from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
+from ldsc_jax.runs.sweep_time import SWEEP_TIME, InvocationClock, sweep_wall_time
 from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag, run_options
 from ldsc_jax.runs.table import load_run, write_table
 from ldsc_jax.runs.validation import validate_config
@@ -318,41 +319,19 @@ def started_joint_configs(joint: Path) -> dict[str, ExperimentConfig]:
                       fix="start the sweep over in another --out")
 
 
-SWEEP_TIME = "sweep_time.json"      # the wall-clock seconds of each invocation of the sweep in OUT
-
-
 def _sweep_run(sweep, out, resume, progress, devices, jobs) -> list[dict[str, Any]]:
-    start = time.monotonic()
+    clock = InvocationClock(out) if is_primary_process() else None
     try:
-        summaries = _sweep_cells(sweep, out, resume, progress, devices, jobs, start)
+        summaries = _sweep_cells(sweep, out, resume, progress, devices, jobs, clock)
     finally:
-        if is_primary_process() and (out / "sweep.json").exists():
-            _add_wall_time(out, time.monotonic() - start)
-    if is_primary_process():
-        write_results(out, sweep)          # after recording the wall time, so that it agrees with sweep_time.json
+        if clock is not None:
+            clock.stop()
+    if clock is not None:
+        write_results(out, sweep)          # after the last record, so that it agrees with sweep_time.json
     return summaries
 
 
-def _wall_times(out: Path) -> list[float]:
-    """The seconds of each recorded invocation of the sweep in `out` (none if unreadable)."""
-    try:
-        return list(json.loads((out / SWEEP_TIME).read_text())["invocations_s"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return []
-
-
-def _add_wall_time(out: Path, seconds: float) -> None:
-    write_atomic(out / SWEEP_TIME, json.dumps({"invocations_s": [*_wall_times(out), round(seconds, 1)]}))
-
-
-def sweep_wall_time(out: Path, running_s: float = 0.0) -> tuple[float, int]:
-    """(wall-clock seconds, invocations) the sweep in `out` has taken so far, `running_s` of
-    the invocation still running included."""
-    times = _wall_times(out)
-    return float(sum(times)) + running_s, len(times) + (running_s > 0)
-
-
-def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dict[str, Any]]:
+def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dict[str, Any]]:
     sweep = resolve_joint(sweep, jobs)
     if not resume and is_primary_process():
         write_atomic(out / "sweep.json", json.dumps({"format": RUN_FORMAT, **sweep_to_dict(sweep)}, indent=2))
@@ -390,8 +369,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
     if jobs <= 1:
         for i, (config, spec, run_dir, resuming, desc, devs) in pending:
             summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
-            if is_primary_process():
-                write_results(out, sweep, time.monotonic() - start)   # a partial table is already a table
+            _write_partial_results(out, sweep, clock)   # a partial table is already a table
     else:
         # Spawned, not forked: JAX's runtime threads do not survive a fork.
         context = multiprocessing.get_context("spawn")
@@ -405,7 +383,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
             try:
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
-                    write_results(out, sweep, time.monotonic() - start)
+                    _write_partial_results(out, sweep, clock)
             except (Interrupted, KeyboardInterrupt):
                 pool.shutdown(wait=False, cancel_futures=True)    # no run that has not started starts
                 stop_workers(workers)
@@ -413,10 +391,15 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, start) -> list[dic
             except concurrent.futures.process.BrokenProcessPool:
                 broken = True                      # the pool has sent SIGTERM to the other workers
         if broken:                                 # every worker has ended now
-            if is_primary_process():
-                write_results(out, sweep, time.monotonic() - start)
+            _write_partial_results(out, sweep, clock)
             raise RunDied(died_message(workers, [cell[2] for i, cell in pending if i not in summaries]))
     return [summaries[i] for i in sorted(summaries)]
+
+
+def _write_partial_results(out: Path, sweep: SweepConfig, clock: InvocationClock | None) -> None:
+    if clock is not None:
+        clock.record()
+        write_results(out, sweep)
 
 
 EXPORTED = ("config.json", "summary.json", "evals.jsonl", "transfer.json")   # beside episodes.jsonl.gz
@@ -476,10 +459,10 @@ def load_runs(out: Path, sweep: SweepConfig) -> list[dict[str, Any]]:
     return runs
 
 
-def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None:
+def write_results(out: Path, sweep: SweepConfig) -> None:
     """OUT/results.md, results.csv and reward_curves.png from the runs that have finished so far
-    (a partial sweep's table lists the runs still to come); `running_s`: the seconds of the
-    invocation still running, for the sweep's wall time."""
+    (a partial sweep's table lists the runs still to come), with the wall time sweep_time.json
+    records."""
     runs = load_runs(out, sweep)
     if not runs:
         return
@@ -488,7 +471,7 @@ def write_results(out: Path, sweep: SweepConfig, running_s: float = 0.0) -> None
                if not (out / Path(m).stem / label / "summary.json").exists()]
     if missing:
         footer += ["", f"Not finished yet ({len(missing)} of {len(sweep_runs(sweep))} runs): {', '.join(missing)}."]
-    wall, invocations = sweep_wall_time(out, running_s)
+    wall, invocations = sweep_wall_time(out)
     if invocations:
         footer += ["", f"Sweep wall time{' so far' if missing else ''}: {wall:,.0f} s ({invocations} invocation"
                    f"{'s' if invocations > 1 else ''} of the sweep; `{SWEEP_TIME}` lists each)."]
