@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Table I on a 2-core CPU in the background (`experiments.sweep --preset paper-cpu`): starts the
 # sweep in OUT or resumes it, at low priority, from a git worktree of the checkout's current
-# commit, so that editing the checkout does not change the code a run of many hours imports;
+# commit (../sweep_code/COMMIT, one per commit), so that neither editing the checkout nor starting
+# another sweep from a later commit changes the code a run of many hours imports;
 # the log goes to OUT.log. `export` copies the finished cells' small files into
 # docs/results/table1_cpu/ (then commit them). `continue` is for a machine without OUT: it first
 # fills OUT with the committed cells of docs/results/table1_cpu/, which the sweep then skips as
@@ -28,9 +29,8 @@ if [ "${1:-}" = export ]; then
   cd "$top" && exec python -m experiments.table "$out" --export "$committed"
 fi
 out=$(realpath -m "${1:-$default_out}")
-code="$top/../table1_code"
-if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
-else git -C "$top" worktree add -q --detach "$code" HEAD; fi
+code="$top/../sweep_code/$(git -C "$top" rev-parse --short=12 HEAD)"   # one per commit, never checked out again:
+[ -d "$code" ] || git -C "$top" worktree add -q --detach "$code" HEAD  # a running sweep keeps the code it started with
 mkdir -p "$(dirname "$out")"
 if [ -f "$out/sweep.json" ]; then args=(--out "$out" --resume); else args=(--preset paper-cpu --out "$out"); fi
 cd "$code"

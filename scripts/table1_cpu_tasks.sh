@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # After Table I on the CPU: the paper's several instructions (Algorithm 1) with the settings of
 # `--preset paper-cpu` (seeds 2026-2033, [64, 64] networks), one sweep after the other, in the
-# background at low priority from a git worktree of the current commit (../table1_tasks_code):
-#   e_maze  E-Maze with its two instructions (tree e_maze_tasks), 500 episodes
+# background at low priority from a git worktree of the current commit (../sweep_code/COMMIT):
+#   e_maze  E-Maze with its three instructions (tree e_maze_tasks: either key order, then each order), 500 episodes
 #   tunnel  Tunnel's two instructions (tree tunnel_tasks), 700 episodes, from scratch and from the
 #           options of Table I's Tunnel LDSC run, whose tree has the optional key (--init-from)
 # Each resumes where it stopped; logs go to OUT/NAME.log. PARTS (default e_maze,tunnel) names the
@@ -37,9 +37,8 @@ if [[ $parts == *,tunnel,* ]]; then
     exit 2
   fi
 fi
-code="$top/../table1_tasks_code"   # its own: Table I's sweep may still be importing from ../table1_code
-if [ -d "$code" ]; then git -C "$code" checkout -q --detach "$(git -C "$top" rev-parse HEAD)"
-else git -C "$top" worktree add -q --detach "$code" HEAD; fi
+code="$top/../sweep_code/$(git -C "$top" rev-parse --short=12 HEAD)"   # one per commit, never checked out again:
+[ -d "$code" ] || git -C "$top" worktree add -q --detach "$code" HEAD  # a running sweep keeps the code it started with
 mkdir -p "$out"
 start() {  # NAME ARGS...: the sweep's command, or its --resume
   local name=$1; shift
