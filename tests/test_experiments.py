@@ -380,6 +380,10 @@ def test_a_signal_to_a_sweep_stops_its_runs_and_starts_no_other(tmp_path, capsys
     err = capsys.readouterr().err.splitlines()[-1]
     assert sent and code == 143, err
     assert "interrupted (SIGTERM)" in err and err.endswith(f"--out {out} --resume")
+    for method in ("ldsc", "dsc"):            # the line names what each stopped run kept
+        steps = [int(p.name) for p in (out / "tiny_room" / method / "checkpoints").iterdir() if p.name.isdigit()]
+        assert f"tiny_room/{method} {max(steps) if steps else 'none yet'}" in err, err
+    assert "last checkpoints: " in err and "no checkpoint yet" not in err
     assert not (out / "tiny_room" / "ddpg").exists()                      # never started
     for method in ("ldsc", "dsc"):
         assert not (out / "tiny_room" / method / "summary.json").exists()

@@ -64,9 +64,10 @@ class Job:
 class Interrupted(Exception):
     """Ctrl-C (SIGINT) or SIGTERM stopped the run; its checkpoints are intact."""
 
-    def __init__(self, signum: int, last_checkpoint: int | None = None):
+    def __init__(self, signum: int, last_checkpoint: int | None = None, saved: str | None = None):
         super().__init__(signal.Signals(signum).name)
         self.signum, self.last_checkpoint = signum, last_checkpoint
+        self.saved = saved                  # what was saved, where one checkpoint number cannot say (a sweep's runs)
 
     @property
     def exit_code(self) -> int:
@@ -86,7 +87,8 @@ def interrupted_line(err: BaseException, resume_command: str) -> str:
     """The one line a script prints when a run was interrupted."""
     name = err.args[0] if isinstance(err, Interrupted) else "SIGINT"
     last = getattr(err, "last_checkpoint", None)
-    saved = f"checkpoint {last} is the last one" if last is not None else "no checkpoint yet"
+    saved = getattr(err, "saved", None) or (f"checkpoint {last} is the last one" if last is not None
+                                            else "no checkpoint yet")
     return f"interrupted ({name}); {saved}; continue with: {resume_command}"
 
 

@@ -384,16 +384,28 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dic
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
                     _write_partial_results(out, sweep, clock)
-            except (Interrupted, KeyboardInterrupt):
+            except (Interrupted, KeyboardInterrupt) as err:
                 pool.shutdown(wait=False, cancel_futures=True)    # no run that has not started starts
                 stop_workers(workers)
-                raise
+                signum = err.signum if isinstance(err, Interrupted) else signal.SIGINT
+                unfinished = [cell[2] for i, cell in pending if i not in summaries]
+                raise Interrupted(signum, saved=last_checkpoints_line(unfinished)) from None
             except concurrent.futures.process.BrokenProcessPool:
                 broken = True                      # the pool has sent SIGTERM to the other workers
         if broken:                                 # every worker has ended now
             _write_partial_results(out, sweep, clock)
             raise RunDied(died_message(workers, [cell[2] for i, cell in pending if i not in summaries]))
     return [summaries[i] for i in sorted(summaries)]
+
+
+def last_checkpoints_line(run_dirs: list[Path]) -> str:
+    """Each stopped run's last checkpoint, as the interrupted sweep's message says it:
+    "last checkpoints: MAP/LABEL 40, MAP/LABEL none yet"."""
+    def last(run_dir: Path) -> str:
+        folder = run_dir / "checkpoints"
+        steps = [int(p.name) for p in folder.iterdir() if p.name.isdigit()] if folder.is_dir() else []
+        return str(max(steps)) if steps else "none yet"
+    return "last checkpoints: " + ", ".join(f"{d.parent.name}/{d.name} {last(d)}" for d in run_dirs)
 
 
 def _write_partial_results(out: Path, sweep: SweepConfig, clock: InvocationClock | None) -> None:
