@@ -117,6 +117,16 @@ def test_a_sweep_rewrites_its_table_as_each_run_finishes(tmp_path, monkeypatch):
     assert len(json.loads((tmp_path / "s" / "sweep_time.json").read_text())["invocations_s"]) == 1
 
 
+def test_a_sweep_writes_its_table_once_per_finished_run(tmp_path, monkeypatch):
+    # After the first of the two runs, the partial table; after the last, only the whole one.
+    writes = []
+    write_table = sweep_lib.write_table
+    monkeypatch.setattr(sweep_lib, "write_table", lambda out, runs, *a: (writes.append(len(runs)),
+                                                                          write_table(out, runs, *a)))
+    fake_sweep(tmp_path / "s", monkeypatch)
+    assert writes == [1, 2]
+
+
 def test_a_finished_sweeps_table_gives_the_wall_time_its_sweep_time_file_records(tmp_path, monkeypatch):
     # A clock that moves 10 s per reading: the final table must be written after the
     # invocation's time is recorded, so that rebuilding it from the files changes nothing.

@@ -369,7 +369,8 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dic
     if jobs <= 1:
         for i, (config, spec, run_dir, resuming, desc, devs) in pending:
             summaries[i] = run(config, spec, run_dir, resume=resuming, progress=progress, desc=desc, devices=devs)
-            _write_partial_results(out, sweep, clock)   # a partial table is already a table
+            if len(summaries) < len(cells):             # a partial table is already a table; the whole one follows
+                _write_partial_results(out, sweep, clock)
     else:
         # Spawned, not forked: JAX's runtime threads do not survive a fork.
         context = multiprocessing.get_context("spawn")
@@ -383,7 +384,8 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dic
             try:
                 for future in concurrent.futures.as_completed(futures):
                     summaries[futures[future]] = future.result()
-                    _write_partial_results(out, sweep, clock)
+                    if len(summaries) < len(cells):
+                        _write_partial_results(out, sweep, clock)
             except (Interrupted, KeyboardInterrupt) as err:
                 pool.shutdown(wait=False, cancel_futures=True)    # no run that has not started starts
                 stop_workers(workers)
