@@ -24,9 +24,14 @@ def checkpoint_dir(path: Path) -> Path:
     return path / "checkpoints" if (path / "checkpoints").is_dir() else path
 
 
+def checkpoint_steps(directory: Path) -> list[int]:
+    """The finished orbax checkpoint steps in `directory` (folders named by their number), sorted."""
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit()) if directory.is_dir() else []
+
+
 def has_checkpoint(directory: Path) -> bool:
-    """Whether `directory` holds a finished orbax checkpoint step (a folder named by its number)."""
-    return directory.is_dir() and any(p.name.isdigit() for p in directory.iterdir())
+    """Whether `directory` holds a finished orbax checkpoint step."""
+    return bool(checkpoint_steps(directory))
 
 
 def check_checkpoint(path: Path, flag: str) -> None:

@@ -35,7 +35,7 @@ from ldsc_jax.runs.logs import write_atomic
 from ldsc_jax.runs import vary as vary_lib
 from ldsc_jax.runs.joint import Cell, run_joint
 from ldsc_jax.runs.loop import Interrupted, RunDied, interrupt_signals, run
-from ldsc_jax.runs.restore import check_checkpoint, check_init_from, load_run_config, read_saved
+from ldsc_jax.runs.restore import check_checkpoint, check_init_from, checkpoint_steps, load_run_config, read_saved
 from ldsc_jax.runs.sweep_time import SWEEP_TIME, InvocationClock, sweep_wall_time
 from ldsc_jax.runs.spec import BadInput, RunSpec, option_flag, run_options
 from ldsc_jax.runs.table import load_run, write_table
@@ -380,6 +380,7 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dic
                 interrupt_signals():
             futures = {pool.submit(_run_cell, *cell): i for i, cell in pending}
             workers = multiprocessing.active_children()     # the pool's, all started by the submits
+            unfinished = lambda: [cell[2] for i, cell in pending if i not in summaries]
             broken = False
             try:
                 for future in concurrent.futures.as_completed(futures):
@@ -390,13 +391,12 @@ def _sweep_cells(sweep, out, resume, progress, devices, jobs, clock) -> list[dic
                 pool.shutdown(wait=False, cancel_futures=True)    # no run that has not started starts
                 stop_workers(workers)
                 signum = err.signum if isinstance(err, Interrupted) else signal.SIGINT
-                unfinished = [cell[2] for i, cell in pending if i not in summaries]
-                raise Interrupted(signum, saved=last_checkpoints_line(unfinished)) from None
+                raise Interrupted(signum, saved=last_checkpoints_line(unfinished())) from None
             except concurrent.futures.process.BrokenProcessPool:
                 broken = True                      # the pool has sent SIGTERM to the other workers
         if broken:                                 # every worker has ended now
             _write_partial_results(out, sweep, clock)
-            raise RunDied(died_message(workers, [cell[2] for i, cell in pending if i not in summaries]))
+            raise RunDied(died_message(workers, unfinished()))
     return [summaries[i] for i in sorted(summaries)]
 
 
@@ -404,9 +404,8 @@ def last_checkpoints_line(run_dirs: list[Path]) -> str:
     """Each stopped run's last checkpoint, as the interrupted sweep's message says it:
     "last checkpoints: MAP/LABEL 40, MAP/LABEL none yet"."""
     def last(run_dir: Path) -> str:
-        folder = run_dir / "checkpoints"
-        steps = [int(p.name) for p in folder.iterdir() if p.name.isdigit()] if folder.is_dir() else []
-        return str(max(steps)) if steps else "none yet"
+        steps = checkpoint_steps(run_dir / "checkpoints")
+        return str(steps[-1]) if steps else "none yet"
     return "last checkpoints: " + ", ".join(f"{d.parent.name}/{d.name} {last(d)}" for d in run_dirs)
 
 
