@@ -254,7 +254,7 @@ class PointMazeEnv:
         stay this env's."""
         env = copy.copy(self)
         env.params = params
-        env.mjx_model = self.mjx_model.replace(**params.geometry)
+        env.mjx_model = self.mjx_model.replace(**jax.tree.map(jnp.asarray, params.geometry))   # MJX indexes them with traced indices
         env._bound = True
         return env
 

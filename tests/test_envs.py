@@ -117,6 +117,22 @@ def test_the_fixed_solver_loop_leaves_other_while_loops_alone():
     assert jax.lax.while_loop.__module__.startswith("jax")           # restored
 
 
+def test_an_env_bound_to_host_arrays_steps_as_the_env_itself():
+    # bind() takes MazeParams of numpy arrays too (a changed start, as exploration_odds --start makes).
+    env = get_env("four_rooms")
+    moved = env.bind(env.params.replace(starts=np.array([[5.0, 5.0]], np.float32), n_starts=np.int32(1)))
+    same = env.bind(env.params)
+
+    def rollout(e, key):
+        s = e.reset(key)
+        return jax.lax.scan(lambda s, a: (e.step(s, a), s.data.qpos[:2]), s, jnp.tile(jnp.array([1.0, 0.3]), (20, 1)))[1]
+
+    key = jax.random.PRNGKey(3)
+    np.testing.assert_array_equal(jax.jit(lambda k: rollout(same, k))(key), jax.jit(lambda k: rollout(env, k))(key))
+    start = np.asarray(jax.jit(moved.reset)(key).data.qpos[:2])
+    assert np.linalg.norm(start - [5.0, 5.0]) <= float(env.params.start_noise) * np.sqrt(2) + 1e-6
+
+
 def _box_distance(xy, walls):
     c, h = walls[:, :2], walls[:, 2:]
     d = np.maximum(np.abs(xy[..., None, :] - c) - h, 0.0)
