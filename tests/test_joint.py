@@ -51,7 +51,7 @@ def test_padded_map_steps_like_its_own():
     padding = envs_mjx.Padding(walls=len(plain.spec.walls) + 5, subgoals=plain.n_subgoals + 2, starts=3)
     padded = envs_mjx.make("far_key", padding=padding)
     assert padded.n_subgoals == plain.n_subgoals + 2 and padded.observation_size == plain.observation_size + 2
-    bound = padded.bind(jax.tree.map(jax.numpy.asarray, padded.params))
+    bound = padded.bind(padded.params)
     key, door = plain.subgoal_positions
     a, b = (waypoint_run(env, [door, key, door]) for env in (plain, bound))
     n = plain.n_subgoals
