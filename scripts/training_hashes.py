@@ -3,6 +3,7 @@ episode log and the evaluations. A change that must leave training bitwise the s
 same lines before and after it (`ldsc_jax.runs.hashes`, which tests/test_claims.py also runs).
 
     python scripts/training_hashes.py [--methods ldsc,dsc,ddpg,soft_option_critic,option_critic] [--episodes 12]
+    python scripts/training_hashes.py --methods ldsc --set physics.unroll=true   # a setting that must not change them
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--methods", default="ldsc,dsc,ddpg,soft_option_critic,option_critic")
     p.add_argument("--episodes", type=int, default=EPISODES)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override on top of the hash runs' own settings")
     args = p.parse_args()
     for method in args.methods.split(","):
-        print(training_hash_line(method, args.episodes), flush=True)
+        print(training_hash_line(method, args.episodes, overrides=args.set), flush=True)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ Modules: `spec` (RunSpec, BadInput), `validation` (user input checked before any
 (one run into a folder: chunks, logs, evaluations, checkpoints, resume), `evaluation`, `health`
 (seeds frozen when they go non-finite), `restore` (a run's settings, checkpoints, transfer),
 `lock` (one writer per folder), `logs` (JSONL logs that survive crashes), `loggers` (TensorBoard,
-Weights & Biases) and `report` (option tables, tree values, figures).
+Weights & Biases), `report` (option tables, tree values, figures) and `progress` (training
+success per seed in windows of episodes, from the episode log).
 """
 
 from ldsc_jax.runs.evaluation import evaluate

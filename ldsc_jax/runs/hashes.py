@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import jax
 import numpy as np
@@ -34,11 +34,12 @@ def digest(chunks: Iterable[bytes]) -> str:
     return h.hexdigest()[:16]
 
 
-def hash_config(method: str, data: Path = DATA) -> ExperimentConfig:
-    """The settings `method` trains with on the test room (its tree for LDSC), small networks and buffers."""
+def hash_config(method: str, data: Path = DATA, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """The settings `method` trains with on the test room (its tree for LDSC), small networks and
+    buffers, then `overrides` (KEY=VALUE)."""
     return method_config(ExperimentConfig(method=method, map=str(data / "tiny_room.toml"),
                                           tree=str(data / "tiny_room_tree.json") if method == "ldsc" else None),
-                         SMALL)
+                         (*SMALL, *overrides))
 
 
 def hash_spec(episodes: int = EPISODES) -> RunSpec:
@@ -47,12 +48,14 @@ def hash_spec(episodes: int = EPISODES) -> RunSpec:
                    checkpoint_every=2, base_seed=3)
 
 
-def training_hash_line(method: str, episodes: int = EPISODES, data: Path = DATA) -> str:
-    """Train `method` for `episodes` episodes on the test room in a temporary folder and return its
-    line: `METHOD state H episodes H evals H chunks N` (the method padded to 14 characters)."""
+def training_hash_line(method: str, episodes: int = EPISODES, data: Path = DATA,
+                       overrides: Sequence[str] = ()) -> str:
+    """Train `method` for `episodes` episodes on the test room (with `overrides`) in a temporary
+    folder and return its line: `METHOD state H episodes H evals H chunks N` (the method padded to
+    14 characters)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / method
-        run(hash_config(method, data), hash_spec(episodes), out, progress=False)
+        run(hash_config(method, data, overrides), hash_spec(episodes), out, progress=False)
         _, state, meta = load(out)
         leaves = [np.asarray(x).tobytes() for x in jax.tree.leaves(state)]
         return (f"{method:14s} state {digest(leaves)} episodes {digest([(out / 'episodes.jsonl').read_bytes()])} "
