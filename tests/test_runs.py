@@ -18,6 +18,7 @@ from ldsc_jax import runs
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.checkpoint import Checkpoints
 from ldsc_jax.runs.lock import LOCK_NAME
+from ldsc_jax.runs.hashes import hash_config
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).parent.parent
@@ -730,3 +731,9 @@ def test_the_logs_hold_the_fields_docs_files_lists(straight):
     documented = set(documented_fields("summary.json"))
     assert set(summary) == documented
     assert sorted(summary["final_eval"]) == sorted(set(evaluation) - {"chunk", "env_steps", "episodes"})
+
+
+def test_a_hash_runs_overrides_apply_on_top_of_its_own_small_settings():
+    base, unrolled = hash_config("ldsc"), hash_config("ldsc", overrides=("physics.unroll=true",))
+    assert not base.physics.unroll and unrolled.physics.unroll
+    assert unrolled.agent.ddpg.hidden == base.agent.ddpg.hidden == (32, 32)      # the hash runs' SMALL networks kept
