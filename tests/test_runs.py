@@ -17,8 +17,8 @@ from experiments import train as train_mod
 from ldsc_jax import runs
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.checkpoint import Checkpoints
-from ldsc_jax.runs.lock import LOCK_NAME
 from ldsc_jax.runs.hashes import hash_config
+from ldsc_jax.runs.lock import LOCK_NAME
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).parent.parent
