@@ -49,4 +49,3 @@ def test_a_folder_without_a_log_and_a_bad_window_are_refused_with_exit_2(tmp_pat
     assert "--window 0" in capsys.readouterr().err
     with pytest.raises(BadInput):
         episode_log(tmp_path / "missing")
-

@@ -22,6 +22,13 @@ def append_rows(path: Path, rows: list[dict]) -> None:
         os.fsync(f.fileno())
 
 
+def episode_log_path(run_dir: Path) -> Path:
+    """A run's episodes.jsonl, or, where it has none, the gzipped copy an exported run holds
+    (episodes.jsonl.gz; it may not exist either)."""
+    log = run_dir / "episodes.jsonl"
+    return log if log.exists() else log.with_name(log.name + ".gz")
+
+
 def read_rows(path: Path) -> list[dict]:
     """The complete rows of a log, plain or gzipped (FILE.gz; a partial or unreadable line is
     skipped)."""

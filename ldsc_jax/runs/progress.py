@@ -7,16 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ldsc_jax.runs.logs import read_rows
+from ldsc_jax.runs.logs import episode_log_path, read_rows
 from ldsc_jax.runs.spec import BadInput
 
 
 def episode_log(run_dir: Path) -> list[dict]:
     """The rows of `run_dir`'s episodes.jsonl, or of the gzipped copy an export holds; BadInput if
     it has neither."""
-    log = run_dir / "episodes.jsonl"
-    if not log.exists():
-        log = log.with_name(log.name + ".gz")
+    log = episode_log_path(run_dir)
     if not log.exists():
         raise BadInput(f"{run_dir}: no episodes.jsonl or episodes.jsonl.gz; give a run's folder "
                        "(python -m experiments.train --out, or a sweep's MAP/METHOD folder)")

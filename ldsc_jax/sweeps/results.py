@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from ldsc_jax.runs.logs import episode_log_path
 from ldsc_jax.runs.loop import is_fresh
 from ldsc_jax.runs.spec import BadInput
 from ldsc_jax.sweeps import vary as vary_lib
@@ -88,11 +89,11 @@ def export_results(out: Path, dest: Path) -> list[str]:
         for name in EXPORTED:
             if (source / name).exists():
                 shutil.copyfile(source / name, copy / name)
-        log = source / "episodes.jsonl"
-        if log.exists():
+        log = episode_log_path(source)
+        if log.suffix == ".gz":             # a run that was itself exported: its log is gzipped already
+            shutil.copyfile(log, copy / "episodes.jsonl.gz")
+        else:
             (copy / "episodes.jsonl.gz").write_bytes(gzip.compress(log.read_bytes(), mtime=0))
-        else:                               # a run that was itself exported: its log is gzipped already
-            shutil.copyfile(log.with_name(log.name + ".gz"), copy / "episodes.jsonl.gz")
         done.append(run.name)
     write_results(dest, plan)
     return done

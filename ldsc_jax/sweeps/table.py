@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ldsc_jax.runs.logs import read_rows, write_atomic
+from ldsc_jax.runs.logs import episode_log_path, read_rows, write_atomic
 from ldsc_jax.runs.restore import read_summary
 from ldsc_jax.stats import (BOOTSTRAP_REPS, bootstrap_band, improvement_interval, probability_of_improvement,
                             summarize)
@@ -31,8 +31,7 @@ def load_run(run_dir: Path, map_name: str, label: str, settings: dict[str, str] 
     """A finished run's summary and episodes, as `table_rows` takes them, with its values of the
     sweep's varied settings (`settings`); BadInput naming a summary.json that cannot be read."""
     summary = read_summary(run_dir)
-    log = run_dir / "episodes.jsonl"
-    episodes = read_rows(log if log.exists() else log.with_name(log.name + ".gz"))   # an exported run's is gzipped
+    episodes = read_rows(episode_log_path(run_dir))
     return dict(map=map_name, method=label, summary=summary, episodes=episodes, settings=settings or {})
 
 
