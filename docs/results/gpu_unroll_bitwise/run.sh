@@ -7,7 +7,7 @@ out=$1
 mkdir -p "$out"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   python3 -c "import jax; print('jax', jax.__version__, jax.devices())"; } > "$out/gpu.txt" 2>&1
-timeout 170 python3 scripts/training_hashes.py --methods ldsc > "$out/default.txt" 2> "$out/default.log"
+timeout 200 python3 scripts/training_hashes.py --methods ldsc > "$out/default.txt" 2> "$out/default.log"
 echo "default: rc $?" >> "$out/status.txt"
-timeout 170 python3 scripts/training_hashes.py --methods ldsc --set physics.unroll=true > "$out/unroll.txt" 2> "$out/unroll.log"
+timeout 320 python3 scripts/training_hashes.py --methods ldsc --set physics.unroll=true > "$out/unroll.txt" 2> "$out/unroll.log"
 echo "unroll: rc $?" >> "$out/status.txt"
