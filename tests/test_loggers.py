@@ -108,6 +108,19 @@ def test_a_resume_purges_the_tensorboard_events_past_its_checkpoint(tb_straight,
     assert tensorboard_scalars(out / "tensorboard") == tensorboard_scalars(reference / "tensorboard")
 
 
+def test_a_resume_in_the_same_second_keeps_the_earlier_event_file(tmp_path, monkeypatch):
+    import tensorboardX.event_file_writer as event_file_writer
+    monkeypatch.setattr(event_file_writer, "time", types.SimpleNamespace(time=lambda: 1_800_000_000.0))
+    first = loggers_mod.TensorBoardLogger(tmp_path, None, {"config": {}})
+    first.write({100: {"train/episodes": 1.0}, 200: {"train/episodes": 2.0}})
+    first.close()
+    second = loggers_mod.TensorBoardLogger(tmp_path, 100, {"config": {}})      # resumed from step 100
+    second.write({200: {"train/episodes": 3.0}})
+    second.close()
+    assert len(list((tmp_path / "tensorboard").glob("events.out.tfevents.1800000000.*"))) == 2
+    assert tensorboard_scalars(tmp_path / "tensorboard")["train/episodes"] == {100: 1.0, 200: 3.0}
+
+
 class FakeWandb(types.ModuleType):
     """A stand-in for the wandb package: records every run it is asked to start and log."""
 

@@ -96,7 +96,12 @@ class TensorBoardLogger:
         from tensorboardX.proto.summary_pb2 import Summary
         from tensorboardX.summary import text
         self.summary = Summary
-        self.writer = FileWriter(str(out / TENSORBOARD_DIR), flush_secs=3600)
+        logdir = out / TENSORBOARD_DIR
+        # tensorboardX names an event file by the second it opens and the host, and truncates a file
+        # of that name: the numbered suffix keeps a resume in the same second from erasing the events
+        # of the invocation before it.
+        earlier = len(list(logdir.glob("events.out.tfevents.*"))) if logdir.is_dir() else 0
+        self.writer = FileWriter(str(logdir), flush_secs=3600, filename_suffix=f".{earlier:04d}")
         if resumed_step is None:
             self.writer.add_summary(text("settings", f"```\n{json.dumps(settings, indent=2)}\n```"), 0)
         else:   # TensorBoard hides the events at steps past the checkpoint (an interrupted run's)
