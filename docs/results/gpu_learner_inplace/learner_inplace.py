@@ -242,13 +242,16 @@ def bench(config, seeds: int, steps: int, rounds: int, interpret: bool, check: b
             continue
         out = compiled(fresh(), key)
         jax.block_until_ready(out)
-        same = None
+        same, row_diffs = None, {}
         if check:
             if ref is None:
                 ref = jax.tree.map(np.asarray, out)
+            paths = [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(out)[0]]
             diffs = [float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))))
                      for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(ref))]
-            same = dict(bitwise=all(d == 0 for d in diffs), max_abs_diff=max(diffs))
+            same = dict(bitwise=all(d == 0 for d in diffs), max_abs_diff=max(diffs),
+                        leaves_differing=sum(d > 0 for d in diffs), leaves=len(diffs))
+            row_diffs = {path: d for path, d in zip(paths, diffs) if d > 0}
         state, seconds = out, []
         for _ in range(rounds):
             t0 = time.perf_counter()
@@ -259,7 +262,7 @@ def bench(config, seeds: int, steps: int, rounds: int, interpret: bool, check: b
         counts = hlo_stats.hlo_counts(compiled.as_text(), top=0)
         ms = float(np.median(seconds)) / steps * 1e3
         row = dict(form=name, seeds=seeds, steps=steps, ms_per_step=ms, rounds_s=seconds, device=device_name(),
-                   same_as_today=same, **counts, **cost_per_seed_step(compiled, seeds))
+                   same_as_today=same, leaf_diffs=row_diffs, **counts, **cost_per_seed_step(compiled, seeds))
         rows.append(row)
         first = next(r for r in rows if "ms_per_step" in r)["ms_per_step"]
         print(f"seeds {seeds:>4} {name:>11}: {ms:8.3f} ms/step ({ms / first:.2f}x today) | {row['ops_per_step']:,} ops, "
