@@ -9,5 +9,5 @@ mkdir -p "$out"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   python3 -c "import jax; print('jax', jax.__version__, jax.devices())"; } > "$out/gpu.txt" 2>&1
 timeout 400 python3 docs/results/gpu_learner_inplace/learner_inplace.py --seeds 8,256 --steps 50 --rounds 3 \
-  --json "$out/inplace.json" 2>&1 | grep -v bfc_allocator > "$out/inplace.log"
+  --json "$out/inplace.json" 2>&1 | grep --line-buffered -v bfc_allocator > "$out/inplace.log"
 echo "inplace: rc ${PIPESTATUS[0]}" >> "$out/status.txt"
