@@ -23,6 +23,7 @@ from ldsc_jax.learners.dqn import DQNConfig
 
 TASK_SCHEDULES = ("uniform", "round_robin", "curriculum")
 OPTION_UPDATES = ("executing", "all")
+LEARNER_UPDATES = ("gather", "in_place")
 CHAIN_RULES = ("coverage", "start")
 # DSC-ICLR's default run (SkillChainingAgentClass.py: 200 episodes of up to 1,000 steps): the
 # length its exploration schedules were set for.
@@ -82,6 +83,11 @@ class LDSCConfig:
     # DDPG steps per env step: "executing" (the running option and its subgoal's global one,
     # DSC-ICLR) or "all" (every trained option whose initiation set holds s).
     option_updates: str = setting("executing", OPTION_UPDATES)
+    # How a step's DDPG learners are updated in their slots: "gather" (each gathered out of the
+    # stacked slots, updated and scattered back) or "in_place" (Adam and the targets updated where
+    # they lie by a Pallas kernel; the same to rounding, for a GPU: off one it runs in Pallas's
+    # interpret mode, for tests; not with a BatchNorm actor; docs/PERFORMANCE.md).
+    option_learner_update: str = setting("gather", LEARNER_UPDATES)
     # Transitions remembered per option learner (None: replay_capacity).
     option_memory: int | None = setting(None, "null or int >= 1")
     # A global learner's batch share drawn from the transitions that reached its subgoal (a
@@ -118,6 +124,9 @@ class LDSCConfig:
                              f"positive_window ({self.positive_window})")
         if self.replay_capacity < self.ddpg.batch_size:
             raise ValueError("LDSCConfig.replay_capacity must be at least the DDPG batch size")
+        if self.option_learner_update == "in_place" and self.ddpg.actor_norm == "batch":
+            raise ValueError("LDSCConfig.option_learner_update=in_place does not update a BatchNorm actor's "
+                             "running averages: set ddpg.actor_norm to layer or none, or option_learner_update=gather")
         if self.smdp_capacity < max(self.option_timeout, self.global_option_steps):
             raise ValueError(f"LDSCConfig.smdp_capacity ({self.smdp_capacity}) must hold one whole option "
                              f"execution (option_timeout = {self.option_timeout})")

@@ -555,13 +555,20 @@ class LDSC:
         """One DDPG step of each learner `_update_slots` picks, each on a batch of its own data."""
         cfg = self.ddpg_config
         gs, os_, weights = self._update_slots(g, o, init)
+        keys = jax.random.split(key, gs.shape[0])
+        if self.config.option_learner_update == "in_place":
+            batch, valid = jax.vmap(lambda g, o, key: self._relabelled_batch(data, table, buf, g, o, key))(gs, os_, keys)
+            actor_step = jax.vmap(lambda g, o: self._actor_may_step(table, g, o))(gs, os_)
+            slots = jax.tree.map(lambda x: x.reshape((self.S * self.O,) + x.shape[2:]), learners)
+            slots = ddpg.update_slots(slots, cfg, gs * self.O + os_, batch, valid * weights[:, None], actor_step)
+            return jax.tree.map(lambda x: x.reshape((self.S, self.O) + x.shape[1:]), slots)
 
         def one(g, o, weight, key):
             tr, valid = self._relabelled_batch(data, table, buf, g, o, key)
             learner = jax.tree.map(lambda x: x[g, o], learners)
             return ddpg.update(learner, cfg, tr, valid * weight, self._actor_may_step(table, g, o))[0]
 
-        updated = jax.vmap(one)(gs, os_, weights, jax.random.split(key, gs.shape[0]))
+        updated = jax.vmap(one)(gs, os_, weights, keys)
         rows = jnp.where(weights > 0, gs, self.S)          # out of bounds: dropped, so slots never collide
         return jax.tree.map(lambda x, y: x.at[rows, os_].set(y, mode="drop"), learners, updated)
 

@@ -17,6 +17,7 @@ import optax
 from flax import struct
 
 from config_fields import check, setting
+from ldsc_jax.learners import slot_update
 from ldsc_jax.learners.common import keep_if_no_data, select, weighted_mean
 from ldsc_jax.learners.types import Transition
 from ldsc_jax.networks import ACTOR_NORMS, Actor, Critic, mlp_layer_sizes, mlp_norm
@@ -82,12 +83,20 @@ def _critic(config: DDPGConfig) -> Critic:
     return Critic(hidden=tuple(config.hidden))
 
 
+CRITIC_ADAM_EPS = 1e-8       # optax's default
+
+
 def _optimizers(config: DDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
     actor_tx = optax.adam(config.actor_lr, eps=config.actor_adam_eps)
     critic_tx = optax.chain(
-        optax.add_decayed_weights(config.critic_weight_decay), optax.adam(config.critic_lr)
+        optax.add_decayed_weights(config.critic_weight_decay), optax.adam(config.critic_lr, eps=CRITIC_ADAM_EPS)
     )
     return actor_tx, critic_tx
+
+
+def _adam_states(state: DDPGState) -> tuple[optax.ScaleByAdamState, optax.ScaleByAdamState]:
+    """The actor's and the critic's Adam states inside their `_optimizers` chains."""
+    return state.actor_opt_state[0], state.critic_opt_state[1][0]
 
 
 def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) -> DDPGState:
@@ -169,10 +178,29 @@ def td_target(state: DDPGState, config: DDPGConfig, batch: Transition, mask: jax
     A BatchNorm target actor normalises with the statistics of the next observations (rows
     where `mask` holds), as DSC's target actor, which stays in train mode."""
     mask = jnp.ones(batch.reward.shape, bool) if mask is None else mask
-    next_z, _ = _actor_on_batch(state.target_actor_params, batch.next_obs, mask)
-    next_action = jnp.tanh(next_z)
-    next_q = _critic(config).apply(state.target_critic_params, batch.next_obs, next_action)
+    return _td_target(state.target_actor_params, state.target_critic_params, config, batch, mask)
+
+
+def _td_target(target_actor_params, target_critic_params, config: DDPGConfig, batch: Transition, mask) -> jax.Array:
+    next_z, _ = _actor_on_batch(target_actor_params, batch.next_obs, mask)
+    next_q = _critic(config).apply(target_critic_params, batch.next_obs, jnp.tanh(next_z))
     return batch.reward + batch.discount * next_q
+
+
+def _critic_loss(params, config: DDPGConfig, batch: Transition, y: jax.Array, weight: jax.Array):
+    """(weighted mean of (Q(s, a) - y)^2, Q(s, a))."""
+    q = _critic(config).apply(params, batch.obs, batch.action)
+    return weighted_mean(weight, (q - y) ** 2), q
+
+
+def _actor_loss(params, actor_params, critic_params, config: DDPGConfig, batch: Transition, weight: jax.Array):
+    """(weighted mean of the penalties - Q(s, mu(s)), the actor's variables after the batch):
+    `params` replaces the actor's "params"."""
+    z, variables = _actor_on_batch({**actor_params, "params": params}, batch.obs, weight > 0)
+    mu = jnp.tanh(z)
+    q_pi = _critic(config).apply(critic_params, batch.obs, mu)
+    penalty = config.action_l2 * jnp.mean(mu ** 2, axis=-1) + config.preact_l2 * jnp.mean(z ** 2, axis=-1)
+    return weighted_mean(weight, penalty - q_pi), variables
 
 
 @jax.named_scope("ddpg_update")
@@ -191,27 +219,14 @@ def update(
     """
     if weight is None:
         weight = jnp.ones_like(batch.reward)
-    critic = _critic(config)
     actor_tx, critic_tx = _optimizers(config)
-    mask = weight > 0
-    y = jax.lax.stop_gradient(td_target(state, config, batch, mask))
-
-    def critic_loss_fn(params):
-        q = critic.apply(params, batch.obs, batch.action)
-        return weighted_mean(weight, (q - y) ** 2), q
-
-    (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    y = jax.lax.stop_gradient(td_target(state, config, batch, weight > 0))
+    (critic_loss, q), grads = jax.value_and_grad(_critic_loss, has_aux=True)(
+        state.critic_params, config, batch, y, weight)
     updates, critic_opt_state = critic_tx.update(grads, state.critic_opt_state, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, updates)
-
-    def actor_loss_fn(params):
-        z, variables = _actor_on_batch({**state.actor_params, "params": params}, batch.obs, mask)
-        mu = jnp.tanh(z)
-        q_pi = critic.apply(critic_params, batch.obs, mu)
-        penalty = config.action_l2 * jnp.mean(mu ** 2, axis=-1) + config.preact_l2 * jnp.mean(z ** 2, axis=-1)
-        return weighted_mean(weight, penalty - q_pi), variables
-
-    (actor_loss, variables), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params["params"])
+    (actor_loss, variables), grads = jax.value_and_grad(_actor_loss, has_aux=True)(
+        state.actor_params["params"], state.actor_params, critic_params, config, batch, weight)
     updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params["params"])
     actor_params = {**variables, "params": optax.apply_updates(state.actor_params["params"], updates)}
     actor_params, actor_opt_state = select(actor_step, (actor_params, actor_opt_state),
@@ -233,3 +248,55 @@ def update(
     )
     metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": weighted_mean(weight, q)}
     return keep_if_no_data(weight, new_state, state), metrics
+
+
+@jax.named_scope("ddpg_update")
+def update_slots(stack: DDPGState, config: DDPGConfig, slots: jax.Array, batch: Transition, weight: jax.Array,
+                 actor_step: jax.Array, interpret: bool | None = None) -> DDPGState:
+    """`update` of K distinct slots of a learner stack (leaves [M, ...]) at once, with Adam and the
+    targets updated where the learners lie (`slot_update`): slot `slots[k]` learns from `batch`
+    [K, B] with `weight` [K, B], its actor only where `actor_step[k]`. The same as gathering each
+    slot, `update` and scattering it back, without the gathered copies of the optimiser states and
+    targets; a slot whose weights sum to 0 is left as it is. A BatchNorm actor is not supported."""
+    if "batch_stats" in stack.actor_params:
+        raise ValueError("update_slots: a BatchNorm actor (ddpg.actor_norm=batch) needs `update`")
+    take = lambda tree: jax.tree.map(lambda x: x[slots], tree)
+    has_data = jnp.sum(weight, -1) > 0
+    actor_on = has_data & actor_step
+    actor_adam, critic_adam = _adam_states(stack)
+
+    def critic_grads(critic_params, target_actor, target_critic, batch, weight):
+        y = jax.lax.stop_gradient(_td_target(target_actor, target_critic, config, batch, weight > 0))
+        return jax.grad(lambda p: _critic_loss(p, config, batch, y, weight)[0])(critic_params)
+
+    def in_place(params, adam, target, grads, count, step_on, scal, weight_decay=False):
+        leaves = [slot_update.update_slots(list(x), g, slots, step_on, has_data, scal, weight_decay, interpret)
+                  for x, g in zip(zip(*(jax.tree.leaves(t) for t in (params, adam.mu, adam.nu, target))),
+                                  jax.tree.leaves(grads))]
+        tree = lambda i: jax.tree.unflatten(jax.tree.structure(params), [x[i] for x in leaves])
+        adam = adam._replace(count=count.at[slots].add(step_on.astype(count.dtype)), mu=tree(1), nu=tree(2))
+        return tree(0), adam, tree(3)
+
+    grads = jax.vmap(critic_grads)(take(stack.critic_params), take(stack.target_actor_params),
+                                   take(stack.target_critic_params), batch, weight)
+    scal = slot_update.scalars(take(critic_adam.count), config.critic_lr, CRITIC_ADAM_EPS, config.tau,
+                               config.critic_weight_decay)
+    critic_params, critic_adam, target_critic = in_place(stack.critic_params, critic_adam, stack.target_critic_params,
+                                                         grads, critic_adam.count, has_data, scal, True)
+
+    def actor_grads(actor_params, critic_params, batch, weight):
+        loss = lambda p: _actor_loss(p, actor_params, critic_params, config, batch, weight)[0]
+        return jax.grad(loss)(actor_params["params"])
+
+    grads = jax.vmap(actor_grads)(take(stack.actor_params), take(critic_params), batch, weight)
+    scal = slot_update.scalars(take(actor_adam.count), config.actor_lr, config.actor_adam_eps, config.tau)
+    actor, actor_adam, target_actor = in_place(stack.actor_params["params"], actor_adam,
+                                               stack.target_actor_params["params"], grads, actor_adam.count,
+                                               actor_on, scal)
+    return stack.replace(
+        actor_params={**stack.actor_params, "params": actor}, critic_params=critic_params,
+        target_actor_params={**stack.target_actor_params, "params": target_actor},
+        target_critic_params=target_critic,
+        actor_opt_state=(actor_adam,) + tuple(stack.actor_opt_state[1:]),
+        critic_opt_state=(stack.critic_opt_state[0], (critic_adam,) + tuple(stack.critic_opt_state[1][1:])),
+        n_updates=stack.n_updates.at[slots].add(has_data.astype(stack.n_updates.dtype)))

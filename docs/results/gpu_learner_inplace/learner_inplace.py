@@ -4,15 +4,13 @@ E-Maze LDSC's real learner stacks (`make_train`; leaves [seeds, S, O, ...]) and 
 learners DSC-ICLR updates (a random running option (g, o) and its subgoal's global option (g, 0),
 the second one's update off when o = 0), each on a random batch, two ways:
   today    every leaf gathered out of its stack, `ddpg.update`, every leaf scattered back
-           (`LDSC._update_learners`);
-  inplace  only the online and target networks gathered, for the losses; the gradients from them as
-           `ddpg.update` takes them; then a Pallas kernel per leaf that reads each slot's weights,
-           Adam moments and target where they lie and writes them back in place (the critic's step
-           first, its new weights gathered again for the actor's loss, then the actor's).
-A leaf's whole blocks of `BLOCK` floats go through the kernel and the rest (its tail, and every leaf
-smaller than a block) through the same arithmetic in XLA. The arithmetic is optax's, operation for
-operation, so on the CPU (`--interpret`, the kernel in Pallas's interpret mode) the two give the same
-learners bit for bit. It times both (median of rounds) and prints the programs' ops and bytes.
+           (`LDSC._update_learners` with `option_learner_update=gather`, the default);
+  inplace  `ddpg.update_slots` (`option_learner_update=in_place`): only the online and target
+           networks gathered, for the losses, and Adam and the targets updated in place by a
+           Pallas kernel per parameter (`ldsc_jax/learners/slot_update.py`).
+`today_again` times the first form again at the end (how much the order itself moves a time). It
+compares the learners after one chunk (at 16 seeds or fewer), times each (median of rounds) and
+prints the programs' ops and bytes.
   python docs/results/gpu_learner_inplace/learner_inplace.py [--seeds 8,256] [--steps 50] [--hidden 64,64] [--interpret]
 """
 
@@ -25,80 +23,15 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import pallas as pl
 
 from ldsc_jax.agents.config import ExperimentConfig, apply_overrides
 from ldsc_jax.bench import hlo_stats
 from ldsc_jax.bench.measure import cost_per_seed_step, device_name, host
 from ldsc_jax.learners import ddpg
-from ldsc_jax.learners.common import weighted_mean
 from ldsc_jax.learners.types import Transition
 from ldsc_jax.train import make_train
 
-BLOCK = 1024
 K = 2
-
-
-def adam_step(p, m, v, g, bc1, bc2, lr, eps, b1=0.9, b2=0.999, wd=None):
-    """optax's (add_decayed_weights, then) adam and apply_updates on arrays, in its order of operations."""
-    if wd is not None:
-        g = g + wd * p
-    m = (1 - b1) * g + b1 * m
-    v = (1 - b2) * (g * g) + b2 * v
-    u = (m / bc1) / (jnp.sqrt(v / bc2 + 0.0) + eps)
-    return p + (-lr) * u, m, v
-
-
-def polyak(p, t, tau, keep):
-    """optax.incremental_update: tau * new + keep * old, keep = 1 - tau taken as optax takes it."""
-    return tau * p + keep * t
-
-
-def _slot_kernel(wd_on: bool):
-    def kernel(slot_ref, step_ref, target_ref, scal_ref, g_ref, p_in, m_in, v_in, t_in, p_ref, m_ref, v_ref, t_ref):
-        del p_in, m_in, v_in, t_in                       # the same buffers as the outputs
-        k, j = pl.program_id(0), pl.program_id(1)
-        slot = slot_ref[k]
-        cols = pl.ds(pl.multiple_of(j * BLOCK, BLOCK), BLOCK)
-        bc1, bc2, lr, eps, wd, tau, keep = (scal_ref[k, i] for i in range(7))
-
-        @pl.when(step_ref[k] != 0)
-        def _():
-            p, m, v = adam_step(p_ref[slot, cols], m_ref[slot, cols], v_ref[slot, cols], g_ref[k, cols],
-                                bc1, bc2, lr, eps, wd=wd if wd_on else None)
-            p_ref[slot, cols], m_ref[slot, cols], v_ref[slot, cols] = p, m, v
-
-        @pl.when(target_ref[k] != 0)
-        def _():
-            t_ref[slot, cols] = polyak(p_ref[slot, cols], t_ref[slot, cols], tau, keep)
-    return kernel
-
-
-def update_in_place(stacks, g, slots, step_on, target_on, scal, wd_on: bool, interpret: bool):
-    """One leaf: stacks (p, m, v, t) [M, ...], g [K, ...]; slot k takes Adam's step where step_on[k]
-    and its target's soft update where target_on[k]; scal [K, 7]: bc1, bc2, lr, eps, wd, tau, 1 - tau."""
-    M, shape = stacks[0].shape[0], stacks[0].shape[1:]
-    n = int(np.prod(shape))
-    flat = [x.reshape(M, n) for x in stacks]
-    g = g.reshape(K, n)
-    full = n // BLOCK * BLOCK
-    if full:
-        call = pl.pallas_call(
-            _slot_kernel(wd_on), grid=(K, full // BLOCK),
-            out_shape=[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in flat],
-            input_output_aliases={5 + i: i for i in range(4)}, interpret=interpret)
-        flat = list(call(slots, step_on.astype(jnp.int32), target_on.astype(jnp.int32), scal, g, *flat))
-    if full < n:                                      # the tail in XLA: gathered, updated, scattered back
-        tail = [x[slots, full:] for x in flat]
-        col = lambda i: scal[:, i:i + 1]
-        p, m, v = adam_step(tail[0], tail[1], tail[2], g[:, full:], col(0), col(1), col(2), col(3),
-                            wd=col(4) if wd_on else None)
-        on = step_on[:, None]
-        p, m, v = (jnp.where(on, a, b) for a, b in zip((p, m, v), tail[:3]))
-        t = jnp.where(target_on[:, None], polyak(p, tail[3], col(5), col(6)), tail[3])
-        rows = jnp.where(step_on | target_on, slots, M)   # out of bounds: dropped
-        flat = [x.at[rows, full:].set(y, mode="drop") for x, y in zip(flat, (p, m, v, t))]
-    return [x.reshape((M,) + shape) for x in flat]
 
 
 def main():
@@ -155,73 +88,10 @@ def bench(config, seeds: int, steps: int, rounds: int, interpret: bool, check: b
             return jax.tree.map(lambda x, y: x.at[rows, os_].set(y, mode="drop"), stack, updated)
         return jax.vmap(seed)(stack, *inputs(key))
 
-    critic = ddpg._critic(cfg)
-
     def inplace_step(stack, key):
         def seed(stack, gs, os_, w, actor_step, tr, valid):
-            slots = gs * O + os_
             flat = jax.tree.map(lambda x: x.reshape((S * O,) + x.shape[2:]), stack)
-            take = lambda tree: jax.tree.map(lambda x: x[slots], tree)
-            weight = valid * w[:, None]
-            has_data = jnp.sum(weight, 1) > 0
-            c_adam = flat.critic_opt_state[1][0]
-            a_adam = flat.actor_opt_state[0]
-
-            def bias(count):                          # optax's bias corrections of the step about to be taken
-                count = take(count) + 1
-                return 1 - 0.9 ** count, 1 - 0.999 ** count
-
-            def critic_grads(critic_params, target_actor, target_critic, tr, weight):
-                state = ddpg.DDPGState(actor_params=None, critic_params=critic_params, target_actor_params=target_actor,
-                                       target_critic_params=target_critic, actor_opt_state=None, critic_opt_state=None,
-                                       ou_noise=None, epsilon=None, n_updates=None)
-                y = jax.lax.stop_gradient(ddpg.td_target(state, cfg, tr, weight > 0))
-                loss = lambda params: weighted_mean(weight, (critic.apply(params, tr.obs, tr.action) - y) ** 2)
-                return jax.grad(loss)(critic_params)
-
-            grads = jax.vmap(critic_grads)(take(flat.critic_params), take(flat.target_actor_params),
-                                           take(flat.target_critic_params), tr, weight)
-            bc1, bc2 = bias(c_adam.count)
-            ones = jnp.ones(K)
-            taus = [cfg.tau * ones, (1.0 - cfg.tau) * ones]
-            scal = jnp.stack([bc1, bc2, cfg.critic_lr * ones, 1e-8 * ones, cfg.critic_weight_decay * ones, *taus], 1)
-            leaves = lambda tree: jax.tree.leaves(tree)
-            new_c = [update_in_place(list(x), g, slots, has_data, has_data, scal, True, interpret)
-                     for x, g in zip(zip(leaves(flat.critic_params), leaves(c_adam.mu), leaves(c_adam.nu),
-                                         leaves(flat.target_critic_params)), leaves(grads))]
-            treedef = jax.tree.structure(flat.critic_params)
-            critic_params = jax.tree.unflatten(treedef, [x[0] for x in new_c])
-
-            def actor_grads(actor_params, critic_params, tr, weight):
-                def loss(params):
-                    z, _ = ddpg._actor_on_batch({"params": params}, tr.obs, weight > 0)
-                    mu = jnp.tanh(z)
-                    penalty = cfg.action_l2 * jnp.mean(mu ** 2, axis=-1) + cfg.preact_l2 * jnp.mean(z ** 2, axis=-1)
-                    return weighted_mean(weight, penalty - critic.apply(critic_params, tr.obs, mu))
-                return jax.grad(loss)(actor_params)
-
-            grads = jax.vmap(actor_grads)(take(flat.actor_params["params"]), take(critic_params), tr, weight)
-            bc1, bc2 = bias(a_adam.count)
-            scal = jnp.stack([bc1, bc2, cfg.actor_lr * ones, cfg.actor_adam_eps * ones, 0 * ones, *taus], 1)
-            steps_on = has_data & actor_step
-            new_a = [update_in_place(list(x), g, slots, steps_on, has_data, scal, False, interpret)
-                     for x, g in zip(zip(leaves(flat.actor_params["params"]), leaves(a_adam.mu), leaves(a_adam.nu),
-                                         leaves(flat.target_actor_params["params"])), leaves(grads))]
-            a_def = jax.tree.structure(flat.actor_params["params"])
-            un = lambda d, xs, i: jax.tree.unflatten(d, [x[i] for x in xs])
-            rows = jnp.where(has_data, slots, S * O)
-            bump = lambda count, on: count.at[rows].add(on.astype(count.dtype), mode="drop")
-            new = flat.replace(
-                actor_params={**flat.actor_params, "params": un(a_def, new_a, 0)},
-                critic_params=critic_params,
-                target_actor_params={**flat.target_actor_params, "params": un(a_def, new_a, 3)},
-                target_critic_params=un(treedef, new_c, 3),
-                actor_opt_state=(a_adam._replace(count=bump(a_adam.count, steps_on), mu=un(a_def, new_a, 1),
-                                                 nu=un(a_def, new_a, 2)),) + tuple(flat.actor_opt_state[1:]),
-                critic_opt_state=(flat.critic_opt_state[0],
-                                  (c_adam._replace(count=bump(c_adam.count, has_data), mu=un(treedef, new_c, 1),
-                                                   nu=un(treedef, new_c, 2)),) + tuple(flat.critic_opt_state[1][1:])),
-                n_updates=bump(flat.n_updates, has_data))
+            new = ddpg.update_slots(flat, cfg, gs * O + os_, tr, valid * w[:, None], actor_step, interpret)
             return jax.tree.map(lambda x: x.reshape((S, O) + x.shape[1:]), new)
         return jax.vmap(seed)(stack, *inputs(key))
 
