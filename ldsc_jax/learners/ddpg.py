@@ -269,12 +269,12 @@ def update_slots(stack: DDPGState, config: DDPGConfig, slots: jax.Array, batch: 
         y = jax.lax.stop_gradient(_td_target(target_actor, target_critic, config, batch, weight > 0))
         return jax.grad(lambda p: _critic_loss(p, config, batch, y, weight)[0])(critic_params)
 
-    def in_place(params, adam, target, grads, count, step_on, scal, weight_decay=False):
+    def in_place(params, adam, target, grads, step_on, scal, weight_decay=False):
         leaves = [slot_update.update_slots(list(x), g, slots, step_on, has_data, scal, weight_decay, interpret)
                   for x, g in zip(zip(*(jax.tree.leaves(t) for t in (params, adam.mu, adam.nu, target))),
                                   jax.tree.leaves(grads))]
         tree = lambda i: jax.tree.unflatten(jax.tree.structure(params), [x[i] for x in leaves])
-        adam = adam._replace(count=count.at[slots].add(step_on.astype(count.dtype)), mu=tree(1), nu=tree(2))
+        adam = adam._replace(count=adam.count.at[slots].add(step_on.astype(adam.count.dtype)), mu=tree(1), nu=tree(2))
         return tree(0), adam, tree(3)
 
     grads = jax.vmap(critic_grads)(take(stack.critic_params), take(stack.target_actor_params),
@@ -282,7 +282,7 @@ def update_slots(stack: DDPGState, config: DDPGConfig, slots: jax.Array, batch: 
     scal = slot_update.scalars(take(critic_adam.count), config.critic_lr, CRITIC_ADAM_EPS, config.tau,
                                config.critic_weight_decay)
     critic_params, critic_adam, target_critic = in_place(stack.critic_params, critic_adam, stack.target_critic_params,
-                                                         grads, critic_adam.count, has_data, scal, True)
+                                                         grads, has_data, scal, True)
 
     def actor_grads(actor_params, critic_params, batch, weight):
         loss = lambda p: _actor_loss(p, actor_params, critic_params, config, batch, weight)[0]
@@ -291,8 +291,7 @@ def update_slots(stack: DDPGState, config: DDPGConfig, slots: jax.Array, batch: 
     grads = jax.vmap(actor_grads)(take(stack.actor_params), take(critic_params), batch, weight)
     scal = slot_update.scalars(take(actor_adam.count), config.actor_lr, config.actor_adam_eps, config.tau)
     actor, actor_adam, target_actor = in_place(stack.actor_params["params"], actor_adam,
-                                               stack.target_actor_params["params"], grads, actor_adam.count,
-                                               actor_on, scal)
+                                               stack.target_actor_params["params"], grads, actor_on, scal)
     return stack.replace(
         actor_params={**stack.actor_params, "params": actor}, critic_params=critic_params,
         target_actor_params={**stack.target_actor_params, "params": target_actor},
