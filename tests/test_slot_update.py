@@ -122,3 +122,36 @@ def test_the_agents_in_place_learners_step_as_the_gathered_ones(option):
 def test_in_place_learners_refuse_a_batch_norm_actor():
     with pytest.raises(ValueError, match="option_learner_update=in_place.*actor_norm"):
         LDSCConfig(option_learner_update="in_place", ddpg=DDPGConfig(actor_norm="batch"))
+
+
+def test_the_kernel_lowers_for_a_gpu_as_one_triton_call_over_slots_and_blocks():
+    """Lowered for CUDA on this CPU: the paper critic's [402, 300] layer becomes one Triton kernel
+    with a program per (slot, whole block), updating its four arrays in place. (Pallas's default GPU
+    backend, Mosaic GPU, would stage every array whole in shared memory and does not lower.)"""
+    M, K, shape = 27, 2, (402, 300)
+    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)
+    args = [f32(M, *shape)] * 4 + [f32(K, *shape), jax.ShapeDtypeStruct((K,), jnp.int32),
+                                   jax.ShapeDtypeStruct((K,), jnp.bool_), jax.ShapeDtypeStruct((K,), jnp.bool_),
+                                   f32(K, len(slot_update.SCALARS))]
+    update = lambda p, m, v, t, *rest: slot_update.update_slots([p, m, v, t], *rest, weight_decay=True,
+                                                                 interpret=False)
+    text = jax.jit(update).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+    calls = [line for line in text.splitlines() if "stablehlo.custom_call" in line]
+    assert len(calls) == 1 and "@__gpu$xla.gpu.triton" in calls[0]
+    assert f"grid_x = {K} : i32, grid_y = {402 * 300 // slot_update.BLOCK} : i32" in calls[0]
+    assert "output_operand_aliases" in calls[0] and calls[0].count("stablehlo.output_operand_alias") == 4
+
+
+def test_the_agents_in_place_step_lowers_for_a_gpu(monkeypatch):
+    """The whole LDSC step of two vmapped seeds with `in_place` lowered for CUDA on this CPU: each
+    learner parameter of at least a block goes through the Triton kernel."""
+    real = slot_update.update_slots
+    monkeypatch.setattr(slot_update, "update_slots", lambda *args: real(*args[:7], interpret=False))
+    config = small_config()
+    env = envs_mjx.make(config.map)
+    agent = LDSC(dataclasses.replace(config.agent, option_learner_update="in_place"), env, load_env_tree(env, config.tree))
+    state = jax.eval_shape(jax.vmap(agent.init), jax.random.split(jax.random.PRNGKey(0), 2))
+    text = jax.jit(lambda s: jax.vmap(agent.step)(s)[0]).trace(state).lower(lowering_platforms=("cuda",)).as_text()
+    kernels = text.count("stablehlo.custom_call @__gpu$xla.gpu.triton")
+    leaves = jax.tree.leaves((state.learners.critic_params, state.learners.actor_params["params"]))
+    assert kernels == sum(int(np.prod(x.shape[3:])) >= slot_update.BLOCK for x in leaves) > 0

@@ -5,7 +5,9 @@ and the target networks alongside). Updating K of the slots the usual way gather
 the copies and scatters them back: under `vmap` XLA keeps both as passes of their own. Here a
 Pallas kernel reads each chosen slot's weights, moments and target where they lie and writes them
 back in place (`input_output_aliases`), block by block; a parameter's last partial block, and any
-parameter smaller than a block, takes the same arithmetic in XLA. The arithmetic is optax's
+parameter smaller than a block, takes the same arithmetic in XLA. On a GPU the kernel is Triton's:
+Pallas's Mosaic GPU backend, the default of some jax versions, would stage each whole stack in
+shared memory, which does not fit. The arithmetic is optax's
 (`add_decayed_weights`, `adam`, `apply_updates`, `incremental_update`), operation for operation.
 Off a GPU the kernel runs in Pallas's interpret mode (slow: for tests).
 """
@@ -16,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as pl_triton
 
 BLOCK = 1024                 # floats per kernel program
 B1, B2 = 0.9, 0.999          # Adam's decay rates (optax's defaults, which DDPGConfig's optimisers use)
@@ -83,7 +86,8 @@ def update_slots(stacks, grads, slots, step_on, target_on, scal, weight_decay: b
     if full:
         call = pl.pallas_call(_kernel(weight_decay), grid=(K, full // BLOCK),
                               out_shape=[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in flat],
-                              input_output_aliases={5 + i: i for i in range(4)}, interpret=interpret)
+                              input_output_aliases={5 + i: i for i in range(4)}, interpret=interpret,
+                              compiler_params=None if interpret else pl_triton.CompilerParams())
         flat = list(call(slots, step_on.astype(jnp.int32), target_on.astype(jnp.int32), scal, grads, *flat))
     if full < n:
         tail = [x[slots, full:] for x in flat]
