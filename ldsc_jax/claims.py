@@ -93,25 +93,39 @@ def hashes_command(methods: tuple[str, ...]) -> str:
 
 
 HASH_LINE = re.compile(r"\S+ +state [0-9a-f]{16} episodes [0-9a-f]{16} evals [0-9a-f]{16} chunks \d+")
+HOST_LINE = re.compile(r"# host: (.+)")
 
 
-def hash_lines(printed: str) -> list[str]:
-    """The hash lines of what `scripts/training_hashes.py` printed (without the runs' progress lines)."""
-    return [line for line in printed.splitlines() if HASH_LINE.fullmatch(line)]
+def hash_lines(printed: str) -> dict[str, list[str]]:
+    """{host: its hash lines} of what `scripts/training_hashes.py` printed, one or more hosts'
+    (each `# host: KEY` line, then its lines; the runs' progress lines left out)."""
+    hosts: dict[str, list[str]] = {}
+    host = None
+    for line in printed.splitlines():
+        if match := HOST_LINE.fullmatch(line):
+            host = match.group(1)
+            hosts.setdefault(host, [])
+        elif HASH_LINE.fullmatch(line) and host is not None:
+            hosts[host].append(line)
+    return hosts
 
 
-def hashes_text(command: str, printed: str) -> str:
-    """training_hashes.txt: `# COMMAND`, then the hash lines that COMMAND printed, as it printed them."""
-    return "".join(f"{line}\n" for line in [f"# {command}", *hash_lines(printed)])
+def hashes_text(command: str, hosts: dict[str, list[str]]) -> str:
+    """training_hashes.txt: `# COMMAND`, then each host's `# host: KEY` line and its hash lines."""
+    lines = [f"# {command}"]
+    for host, found in hosts.items():
+        lines += [f"# host: {host}", *found]
+    return "".join(f"{line}\n" for line in lines)
 
 
-def read_hashes(folder: Path = RESULTS) -> tuple[str, dict[str, str]]:
-    """(the command that printed them, {method: its line}) of the folder's training_hashes.txt
-    (`hashes_text`)."""
+def read_hashes(folder: Path = RESULTS) -> tuple[str, dict[str, dict[str, str]]]:
+    """(the command that printed them, {host: {method: its line}}) of the folder's
+    training_hashes.txt (`hashes_text`)."""
     lines = (folder / HASHES).read_text().splitlines()
-    if not lines or not lines[0].startswith("# "):
+    if not lines or not lines[0].startswith("# ") or HOST_LINE.fullmatch(lines[0]):
         raise ValueError(f"{folder / HASHES}: its first line is not `# COMMAND`")
-    return lines[0][2:], {line.split()[0]: line for line in hash_lines("\n".join(lines[1:]))}
+    return lines[0][2:], {host: {line.split()[0]: line for line in found}
+                          for host, found in hash_lines("\n".join(lines[1:])).items()}
 
 
 def results_figure(folder: Path = RESULTS) -> dict[str, str]:

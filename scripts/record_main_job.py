@@ -65,6 +65,9 @@ def main() -> int:
     p.add_argument("out", type=Path, help="the main job's folder (default runs/sweep-quick)", nargs="?",
                    default=Path("runs/sweep-quick"))
     p.add_argument("--note", default="", help="a sentence for the folder's README.md (the host, its load)")
+    p.add_argument("--keep-other-hosts", action="store_true",
+                   help="keep the training hashes recorded on other hosts even where this host has none to compare "
+                        "(only when the code trains as it did when they were recorded: check on such a host)")
     args = p.parse_args()
     plan = claims.main_job_plan()
     saved = json.loads((args.out / "sweep.json").read_text())
@@ -78,17 +81,27 @@ def main() -> int:
               f"`python -m experiments.sweep --out {args.out} --resume`", file=sys.stderr)
         return 2
     dest = claims.RESULTS
-    if dest.exists():
-        shutil.rmtree(dest)
-    export_results(args.out, dest)
     command = claims.hashes_command(plan.sweep.methods)
     printed = subprocess.run([sys.executable, *command.split()[1:]], cwd=claims.ROOT, check=True,
                              capture_output=True, text=True).stdout
-    (dest / claims.HASHES).write_text(claims.hashes_text(command, printed))
-    if list(claims.read_hashes(dest)[1]) != list(plan.sweep.methods):
-        print(f"error: `{command}` printed no hash line for some of {', '.join(plan.sweep.methods)}:\n{printed}",
-              file=sys.stderr)
+    hosts = claims.hash_lines(printed)
+    if len(hosts) != 1 or [line.split()[0] for line in [*hosts.values()][0]] != list(plan.sweep.methods):
+        print(f"error: `{command}` printed no host line or no hash line for some of "
+              f"{', '.join(plan.sweep.methods)}:\n{printed}", file=sys.stderr)
         return 1
+    host, lines = next(iter(hosts.items()))
+    previous = claims.read_hashes(dest)[1] if (dest / claims.HASHES).is_file() else {}
+    others = {h: list(found.values()) for h, found in previous.items() if h != host}
+    # Other hosts' lines stay true while the code trains as when they were recorded: as this host's show.
+    unchanged = previous.get(host) == {line.split()[0]: line for line in lines}
+    kept = others if unchanged or args.keep_other_hosts else {}
+    if others and not kept:
+        print(f"note: the training hashes recorded for {', '.join(others)} are dropped: this host's are not those "
+              "recorded with them (or were not recorded); --keep-other-hosts keeps them", file=sys.stderr)
+    if dest.exists():
+        shutil.rmtree(dest)
+    export_results(args.out, dest)
+    (dest / claims.HASHES).write_text(claims.hashes_text(command, {host: lines, **kept}))
     (dest / claims.INPUTS).write_text(claims.inputs_text(plan))
     (dest / "README.md").write_text(folder_readme(dest, plan, args.note))
     print(f"recorded {args.out} in {dest.relative_to(claims.ROOT)}/; training hashes:\n"

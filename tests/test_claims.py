@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ldsc_jax import claims
-from ldsc_jax.runs.hashes import training_hash_line
+from ldsc_jax.runs.hashes import host_key, training_hash_line
 
 
 def fail(what: str) -> None:
@@ -58,18 +58,25 @@ def test_main_job_inputs_are_the_recorded_ones(plan):
 
 def test_main_job_training_hashes_are_the_recorded_ones(plan):
     """The training hashes of the methods the main job runs, as `scripts/training_hashes.py` prints
-    them (the same function), against those recorded with its results: a change to how any of
-    them trains (bitwise) fails here."""
-    command, recorded = claims.read_hashes()
+    them (the same function), against those recorded with its results on a host like this one
+    (`host_key`): a change to how any of them trains (bitwise) fails here. Training's bits differ
+    between processors, so on a host of no recorded kind there is nothing to compare with."""
+    command, hosts = claims.read_hashes()
     methods = plan.sweep.methods
-    if command != claims.hashes_command(methods) or list(recorded) != list(methods):
-        fail(f"docs/results/quick_sweep/{claims.HASHES} records `{command}` ({', '.join(recorded)}); the main job "
-             f"runs {', '.join(methods)}: `{claims.hashes_command(methods)}`")
+    if command != claims.hashes_command(methods) or any(list(found) != list(methods) for found in hosts.values()):
+        fail(f"docs/results/quick_sweep/{claims.HASHES} records `{command}` "
+             f"({'; '.join(', '.join(found) for found in hosts.values())}); the main job runs {', '.join(methods)}: "
+             f"`{claims.hashes_command(methods)}`")
+    host = host_key()
+    if host not in hosts:
+        pytest.skip(f"docs/results/quick_sweep/{claims.HASHES} records training hashes for {' and '.join(hosts)}, "
+                    f"not for this host ({host}); compare `{command}` before and after a change here")
+    recorded = hosts[host]
     now = {method: training_hash_line(method) for method in methods}
     changed = [m for m in methods if now[m] != recorded[m]]
     if changed:
         fail("the code no longer trains the main job's methods as when its results were made (`" + command +
-             "`):\n" + "\n".join(f"recorded: {recorded[m]}\nnow:      {now[m]}" for m in changed))
+             f"`, host {host}):\n" + "\n".join(f"recorded: {recorded[m]}\nnow:      {now[m]}" for m in changed))
 
 
 def test_main_job_results_agree_with_their_runs(plan):

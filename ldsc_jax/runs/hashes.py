@@ -3,11 +3,17 @@ final state, the episode log and the evaluations). A change that must leave trai
 the same gives the same line before and after it. `scripts/training_hashes.py` prints these
 lines; `tests/test_claims.py` recomputes those recorded with the main job's committed results
 (docs/results/quick_sweep/training_hashes.txt).
+
+The bits depend on the host as well as the code: XLA compiles the CPU program for the processor it
+runs on, so another processor family or instruction set rounds some operations differently, and so
+may another jax. `host_key` names what they depend on; lines are compared only between
+hosts of one key.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -24,6 +30,30 @@ from ldsc_jax.runs.spec import RunSpec
 DATA = Path(__file__).resolve().parents[2] / "tests" / "data"
 SMALL = ("ddpg.hidden=[32,32]", "replay_capacity=5000", "smdp_capacity=500", "example_capacity=64", "gestation=2")
 EPISODES = 12
+# The processor's vector and fused instructions that change how XLA's CPU code rounds.
+FLOAT_ISA = ("fma", "avx2", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile")
+
+
+def host_key() -> str:
+    """What training's bits depend on besides the code: the processor's vendor and `FLOAT_ISA`
+    flags, `XLA_FLAGS` where set, and the jax version, e.g. `GenuineIntel fma avx2 avx512f
+    avx512_vnni; jax 0.10.2`. (MJX 4.1.0 and 4.2.0 train the same bits.)"""
+    vendor, flags = os.uname().machine, set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                name, _, value = line.partition(":")
+                if name.strip() == "vendor_id":
+                    vendor = value.strip()
+                elif name.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    parts = [" ".join([vendor, *(f for f in FLOAT_ISA if f in flags)])]
+    if os.environ.get("XLA_FLAGS"):
+        parts.append(f"XLA_FLAGS={os.environ['XLA_FLAGS']}")
+    return "; ".join([*parts, f"jax {jax.__version__}"])
 
 
 def digest(chunks: Iterable[bytes]) -> str:
