@@ -6,6 +6,7 @@ claim up to date (`claims.REDO`)."""
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -104,3 +105,23 @@ def test_readme_quotes_the_main_job(plan):
         fail("README.md quotes another figure for the main job than docs/results/quick_sweep/results.md holds: " +
              "; ".join(f"{m.upper()} {quoted[m]}% in the README, {results.get(m)}% in results.md" for m in wrong) +
              f"\nthe README's line: {claims.readme_line(results, plan.sweep.run.seeds)}")
+
+
+def test_training_hashes_keep_a_section_per_host(tmp_path, monkeypatch):
+    line = lambda m, h: f"{m:14s} state {h * 16} episodes {'1' * 16} evals {'2' * 16} chunks 7"
+    printed = f"chunk 1 steps/seed 100\n# host: B fma; jax 1\n{line('ldsc', 'a')}\n{line('dsc', 'b')}\n"
+    hosts = claims.hash_lines(printed)
+    assert hosts == {"B fma; jax 1": [line("ldsc", "a"), line("dsc", "b")]}
+    text = claims.hashes_text("python scripts/training_hashes.py --methods ldsc,dsc",
+                              {**hosts, "A avx2; jax 1": [line("ldsc", "c"), line("dsc", "d")]})
+    (tmp_path / claims.HASHES).write_text(text)
+    command, read = claims.read_hashes(tmp_path)
+    assert command == "python scripts/training_hashes.py --methods ldsc,dsc"
+    assert read == {"B fma; jax 1": {"ldsc": line("ldsc", "a"), "dsc": line("dsc", "b")},
+                    "A avx2; jax 1": {"ldsc": line("ldsc", "c"), "dsc": line("dsc", "d")}}
+    (tmp_path / claims.HASHES).write_text(text.split("\n", 1)[1])          # no command line
+    with pytest.raises(ValueError, match="first line is not"):
+        claims.read_hashes(tmp_path)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_llvm_disable_expensive_passes=true --xla_cpu_max_isa=AVX2")
+    key = host_key()
+    assert "XLA_FLAGS=--xla_cpu_max_isa=AVX2;" in key and "expensive" not in key and key.endswith(f"jax {jax.__version__}")

@@ -32,11 +32,13 @@ SMALL = ("ddpg.hidden=[32,32]", "replay_capacity=5000", "smdp_capacity=500", "ex
 EPISODES = 12
 # The processor's vector and fused instructions that change how XLA's CPU code rounds.
 FLOAT_ISA = ("fma", "avx2", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile")
+# XLA flags that change the CPU program's arithmetic (the tests' --xla_llvm_disable_expensive_passes does not).
+NUMERIC_XLA_FLAGS = ("max_isa", "fast_math", "fast_min_max", "precision")
 
 
 def host_key() -> str:
     """What training's bits depend on besides the code: the processor's vendor and `FLOAT_ISA`
-    flags, `XLA_FLAGS` where set, and the jax version, e.g. `GenuineIntel fma avx2 avx512f
+    flags, the `NUMERIC_XLA_FLAGS` among `XLA_FLAGS`, and the jax version, e.g. `GenuineIntel fma avx2 avx512f
     avx512_vnni; jax 0.10.2`. (MJX 4.1.0 and 4.2.0 train the same bits.)"""
     vendor, flags = os.uname().machine, set()
     try:
@@ -50,10 +52,9 @@ def host_key() -> str:
                     break
     except OSError:
         pass
-    parts = [" ".join([vendor, *(f for f in FLOAT_ISA if f in flags)])]
-    if os.environ.get("XLA_FLAGS"):
-        parts.append(f"XLA_FLAGS={os.environ['XLA_FLAGS']}")
-    return "; ".join([*parts, f"jax {jax.__version__}"])
+    numeric = [f for f in os.environ.get("XLA_FLAGS", "").split() if any(k in f for k in NUMERIC_XLA_FLAGS)]
+    return "; ".join([" ".join([vendor, *(f for f in FLOAT_ISA if f in flags)]),
+                      *([f"XLA_FLAGS={' '.join(numeric)}"] if numeric else []), f"jax {jax.__version__}"])
 
 
 def digest(chunks: Iterable[bytes]) -> str:
