@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 import jax
 
 from ldsc_jax.bench import hlo_stats
+from ldsc_jax.host import cpu_fields
 
 
 def device_name() -> str:
@@ -29,13 +30,7 @@ def host() -> str:
 
 
 def _cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return cpu_fields().get("model name") or platform.processor() or platform.machine()
 
 
 def time_fn(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from ldsc_jax.agents.config import ExperimentConfig, method_config
+from ldsc_jax.host import cpu_fields
 from ldsc_jax.runs.loop import run
 from ldsc_jax.runs.restore import load
 from ldsc_jax.runs.spec import RunSpec
@@ -40,18 +41,8 @@ def host_key() -> str:
     """What training's bits depend on besides the code: the processor's vendor and `FLOAT_ISA`
     flags, the `NUMERIC_XLA_FLAGS` among `XLA_FLAGS`, and the jax version, e.g. `GenuineIntel fma avx2 avx512f
     avx512_vnni; jax 0.10.2`. (MJX 4.1.0 and 4.2.0 train the same bits.)"""
-    vendor, flags = os.uname().machine, set()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                name, _, value = line.partition(":")
-                if name.strip() == "vendor_id":
-                    vendor = value.strip()
-                elif name.strip() == "flags":
-                    flags = set(value.split())
-                    break
-    except OSError:
-        pass
+    cpu = cpu_fields()
+    vendor, flags = cpu.get("vendor_id", os.uname().machine), set(cpu.get("flags", "").split())
     numeric = [f for f in os.environ.get("XLA_FLAGS", "").split() if any(k in f for k in NUMERIC_XLA_FLAGS)]
     return "; ".join([" ".join([vendor, *(f for f in FLOAT_ISA if f in flags)]),
                       *([f"XLA_FLAGS={' '.join(numeric)}"] if numeric else []), f"jax {jax.__version__}"])
