@@ -96,25 +96,25 @@ HASH_LINE = re.compile(r"\S+ +state [0-9a-f]{16} episodes [0-9a-f]{16} evals [0-
 HOST_LINE = re.compile(r"# host: (.+)")
 
 
-def hash_lines(printed: str) -> dict[str, list[str]]:
-    """{host: its hash lines} of what `scripts/training_hashes.py` printed, one or more hosts'
-    (each `# host: KEY` line, then its lines; the runs' progress lines left out)."""
-    hosts: dict[str, list[str]] = {}
+def hash_lines(printed: str) -> dict[str, dict[str, str]]:
+    """{host: {method: its hash line}} of what `scripts/training_hashes.py` printed, one or more
+    hosts' (each `# host: KEY` line, then its lines; the runs' progress lines left out)."""
+    hosts: dict[str, dict[str, str]] = {}
     host = None
     for line in printed.splitlines():
         if match := HOST_LINE.fullmatch(line):
             host = match.group(1)
-            hosts.setdefault(host, [])
+            hosts.setdefault(host, {})
         elif HASH_LINE.fullmatch(line) and host is not None:
-            hosts[host].append(line)
+            hosts[host][line.split()[0]] = line
     return hosts
 
 
-def hashes_text(command: str, hosts: dict[str, list[str]]) -> str:
+def hashes_text(command: str, hosts: dict[str, dict[str, str]]) -> str:
     """training_hashes.txt: `# COMMAND`, then each host's `# host: KEY` line and its hash lines."""
     lines = [f"# {command}"]
     for host, found in hosts.items():
-        lines += [f"# host: {host}", *found]
+        lines += [f"# host: {host}", *found.values()]
     return "".join(f"{line}\n" for line in lines)
 
 
@@ -124,8 +124,7 @@ def read_hashes(folder: Path = RESULTS) -> tuple[str, dict[str, dict[str, str]]]
     lines = (folder / HASHES).read_text().splitlines()
     if not lines or not lines[0].startswith("# ") or HOST_LINE.fullmatch(lines[0]):
         raise ValueError(f"{folder / HASHES}: its first line is not `# COMMAND`")
-    return lines[0][2:], {host: {line.split()[0]: line for line in found}
-                          for host, found in hash_lines("\n".join(lines[1:])).items()}
+    return lines[0][2:], hash_lines("\n".join(lines[1:]))
 
 
 def results_figure(folder: Path = RESULTS) -> dict[str, str]:

@@ -85,15 +85,15 @@ def main() -> int:
     printed = subprocess.run([sys.executable, *command.split()[1:]], cwd=claims.ROOT, check=True,
                              capture_output=True, text=True).stdout
     hosts = claims.hash_lines(printed)
-    if len(hosts) != 1 or [line.split()[0] for line in [*hosts.values()][0]] != list(plan.sweep.methods):
+    if len(hosts) != 1 or list(next(iter(hosts.values()))) != list(plan.sweep.methods):
         print(f"error: `{command}` printed no host line or no hash line for some of "
               f"{', '.join(plan.sweep.methods)}:\n{printed}", file=sys.stderr)
         return 1
     host, lines = next(iter(hosts.items()))
     previous = claims.read_hashes(dest)[1] if (dest / claims.HASHES).is_file() else {}
-    others = {h: list(found.values()) for h, found in previous.items() if h != host}
+    others = {h: found for h, found in previous.items() if h != host}
     # Other hosts' lines stay true while the code trains as when they were recorded: as this host's show.
-    unchanged = previous.get(host) == {line.split()[0]: line for line in lines}
+    unchanged = previous.get(host) == lines
     kept = others if unchanged or args.keep_other_hosts else {}
     if others and not kept:
         print(f"note: the training hashes recorded for {', '.join(others)} are dropped: this host's are not those "

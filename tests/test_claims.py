@@ -111,9 +111,9 @@ def test_training_hashes_keep_a_section_per_host(tmp_path, monkeypatch):
     line = lambda m, h: f"{m:14s} state {h * 16} episodes {'1' * 16} evals {'2' * 16} chunks 7"
     printed = f"chunk 1 steps/seed 100\n# host: B fma; jax 1\n{line('ldsc', 'a')}\n{line('dsc', 'b')}\n"
     hosts = claims.hash_lines(printed)
-    assert hosts == {"B fma; jax 1": [line("ldsc", "a"), line("dsc", "b")]}
+    assert hosts == {"B fma; jax 1": {"ldsc": line("ldsc", "a"), "dsc": line("dsc", "b")}}
     text = claims.hashes_text("python scripts/training_hashes.py --methods ldsc,dsc",
-                              {**hosts, "A avx2; jax 1": [line("ldsc", "c"), line("dsc", "d")]})
+                              {**hosts, "A avx2; jax 1": {"ldsc": line("ldsc", "c"), "dsc": line("dsc", "d")}})
     (tmp_path / claims.HASHES).write_text(text)
     command, read = claims.read_hashes(tmp_path)
     assert command == "python scripts/training_hashes.py --methods ldsc,dsc"
