@@ -99,6 +99,14 @@ def _adam_states(state: DDPGState) -> tuple[optax.ScaleByAdamState, optax.ScaleB
     return state.actor_opt_state[0], state.critic_opt_state[1][0]
 
 
+def _with_adam_states(state: DDPGState, actor_adam: optax.ScaleByAdamState,
+                      critic_adam: optax.ScaleByAdamState) -> DDPGState:
+    """`state` with these Adam states in place of those `_adam_states` reads."""
+    decay, (_, *critic_rest) = state.critic_opt_state
+    return state.replace(actor_opt_state=(actor_adam, *state.actor_opt_state[1:]),
+                         critic_opt_state=(decay, (critic_adam, *critic_rest)))
+
+
 def init(key: jax.Array, config: DDPGConfig, obs_size: int, action_size: int) -> DDPGState:
     """Fresh learner; target networks start as copies of the online networks."""
     actor_key, critic_key = jax.random.split(key)
@@ -292,10 +300,9 @@ def update_slots(stack: DDPGState, config: DDPGConfig, slots: jax.Array, batch: 
     scal = slot_update.scalars(take(actor_adam.count), config.actor_lr, config.actor_adam_eps, config.tau)
     actor, actor_adam, target_actor = in_place(stack.actor_params["params"], actor_adam,
                                                stack.target_actor_params["params"], grads, actor_on, scal)
-    return stack.replace(
+    stack = stack.replace(
         actor_params={**stack.actor_params, "params": actor}, critic_params=critic_params,
         target_actor_params={**stack.target_actor_params, "params": target_actor},
         target_critic_params=target_critic,
-        actor_opt_state=(actor_adam,) + tuple(stack.actor_opt_state[1:]),
-        critic_opt_state=(stack.critic_opt_state[0], (critic_adam,) + tuple(stack.critic_opt_state[1][1:])),
         n_updates=stack.n_updates.at[slots].add(has_data.astype(stack.n_updates.dtype)))
+    return _with_adam_states(stack, actor_adam, critic_adam)
